@@ -20,7 +20,9 @@
 
 pub mod accel;
 pub mod app;
+pub mod bench;
 pub mod config;
 pub mod rayfile;
 pub mod render;
 pub mod scene;
+pub mod simd;

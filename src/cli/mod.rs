@@ -1,5 +1,6 @@
 //! Argument parsing and the subcommands.
 
+mod bench;
 mod raycast;
 mod render;
 
@@ -11,7 +12,7 @@ use clap::{Args, Parser, Subcommand};
 use glam::Vec3;
 
 use raypack::accel::BuildSettings;
-use raypack::render::{DebugView, Mode, Modes, RenderSettings, World};
+use raypack::render::{DebugView, Mode, Modes, RayOrder, RenderSettings, World};
 use raypack::scene::{self, Camera, LoadOptions, Scene};
 
 #[derive(Parser, Debug)]
@@ -35,6 +36,8 @@ pub enum Command {
     Stats(SceneArgs),
     /// Trace a ray set from a file (or write the renderer's rays to one).
     Raycast(raycast::RaycastArgs),
+    /// Time every traversal mode on the rays the renderer traces.
+    Bench(bench::BenchArgs),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -42,6 +45,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Render(a)) => render::run(a),
         Some(Command::Stats(a)) => stats(a),
         Some(Command::Raycast(a)) => raycast::run(a),
+        Some(Command::Bench(a)) => bench::run(a),
         Some(Command::View(a)) => raypack::app::run_cli(a),
         None => raypack::app::run_cli(raypack::app::ViewArgs::default()),
     }
@@ -182,6 +186,12 @@ pub struct RenderOpts {
     pub shadow_mode: Option<Mode>,
     #[arg(long, value_enum)]
     pub reflection_mode: Option<Mode>,
+    /// Side of a ranged packet in rays (4..=32; packets of side² rays).
+    #[arg(long, default_value_t = RenderSettings::default().packet_size, value_parser = clap::value_parser!(u32).range(4..=32))]
+    pub packet_size: u32,
+    /// Order of the rays inside a ranged packet.
+    #[arg(long, value_enum, default_value_t = RenderSettings::default().ray_order)]
+    pub ray_order: RayOrder,
     /// What the image shows.
     #[arg(long, value_enum, default_value_t = DebugView::Shaded)]
     pub view: DebugView,
@@ -214,6 +224,8 @@ impl RenderOpts {
             reflections: !self.no_reflections,
             refractions: !self.no_refractions,
             modes,
+            packet_size: self.packet_size,
+            ray_order: self.ray_order,
             debug_view: self.view,
             mirror_metallic_min: self.mirror_metallic_min,
             mirror_roughness_max: self.mirror_roughness_max,

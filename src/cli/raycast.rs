@@ -7,7 +7,7 @@ use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
 use rayon::prelude::*;
 
-use raypack::accel::traverse::{trace_closest, trace_occluded};
+use raypack::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
 use raypack::accel::{Accel, Hit, Ray};
 use raypack::rayfile::{self, Query, RayFile};
 use raypack::render::tiles::record_rays;
@@ -91,6 +91,9 @@ pub fn run(args: RaycastArgs) -> Result<()> {
         let file = RayFile::read(path)?;
         // Rays are grouped into screen tiles (by pixel index) of --tile-size, as the renderer traces them.
         let groups = TileGroups::new(&file, args.opts.tile_size);
+        let settings = args.opts.settings()?;
+        let hint =
+            TraceHint { packet_size: settings.packet_size, ray_order: settings.ray_order, ..TraceHint::default() };
         let mut times = Vec::with_capacity(args.reps);
         match file.query {
             Query::Closest => {
@@ -98,7 +101,7 @@ pub fn run(args: RaycastArgs) -> Result<()> {
                 // One untimed warm-up pass, then the timed ones.
                 for rep in 0..=args.reps {
                     let t = Instant::now();
-                    groups.closest(&world.accel, args.mode, &mut hits);
+                    groups.closest(&world.accel, args.mode, &hint, &mut hits);
                     if rep > 0 {
                         times.push(t.elapsed().as_secs_f64());
                     }
@@ -111,7 +114,7 @@ pub fn run(args: RaycastArgs) -> Result<()> {
                 let mut occ = vec![false; file.rays.len()];
                 for rep in 0..=args.reps {
                     let t = Instant::now();
-                    groups.occluded(&world.accel, args.mode, &mut occ);
+                    groups.occluded(&world.accel, args.mode, &hint, &mut occ);
                     if rep > 0 {
                         times.push(t.elapsed().as_secs_f64());
                     }
@@ -147,6 +150,9 @@ struct TileGroups {
     rays: Vec<Ray>,
     /// Start of each tile's run in `rays`, plus the end.
     bounds: Vec<usize>,
+    /// Per run: its width when it is a whole tile row by row (the layout
+    /// packet modes use), else 0.
+    widths: Vec<u32>,
 }
 
 impl TileGroups {
@@ -166,26 +172,47 @@ impl TileGroups {
             }
         }
         bounds.push(order.len());
-        TileGroups { order, rays, bounds }
+        let w = file.width.max(1);
+        let widths = bounds
+            .windows(2)
+            .map(|r| {
+                let px: Vec<u32> = order[r[0]..r[1]].iter().map(|&i| file.pixels[i as usize]).collect();
+                let (x0, y0) =
+                    (px.iter().map(|p| p % w).min().unwrap_or(0), px.iter().map(|p| p / w).min().unwrap_or(0));
+                let tw = px.iter().map(|p| p % w).max().unwrap_or(0) - x0 + 1;
+                let row_major = px.iter().enumerate().all(|(k, &p)| p == (y0 + k as u32 / tw) * w + x0 + k as u32 % tw);
+                if row_major && px.len().is_multiple_of(tw as usize) {
+                    tw
+                } else {
+                    0
+                }
+            })
+            .collect();
+        TileGroups { order, rays, bounds, widths }
     }
 
-    fn segments<'a, T>(&self, out: &'a mut [T]) -> Vec<(&'a mut [T], &[Ray])> {
+    fn segments<'a, T>(&self, out: &'a mut [T]) -> Vec<(&'a mut [T], &[Ray], u32)> {
         let mut segs = Vec::with_capacity(self.bounds.len());
         let mut rest = out;
-        for w in self.bounds.windows(2) {
+        for (w, &tw) in self.bounds.windows(2).zip(&self.widths) {
             let (head, tail) = std::mem::take(&mut rest).split_at_mut(w[1] - w[0]);
-            segs.push((head, &self.rays[w[0]..w[1]]));
+            segs.push((head, &self.rays[w[0]..w[1]], tw));
             rest = tail;
         }
         segs
     }
 
-    fn closest(&self, accel: &Accel, mode: Mode, hits: &mut [Hit]) {
-        self.segments(hits).into_par_iter().for_each(|(h, r)| trace_closest(accel, mode, r, h, None));
+    /// Closest hits; the kind of rays is not known (`auto` looks at them).
+    fn closest(&self, accel: &Accel, mode: Mode, hint: &TraceHint, hits: &mut [Hit]) {
+        self.segments(hits)
+            .into_par_iter()
+            .for_each(|(h, r, tw)| trace_closest_hinted(accel, mode, &hint.tile(tw as usize), r, h, None));
     }
 
-    fn occluded(&self, accel: &Accel, mode: Mode, occ: &mut [bool]) {
-        self.segments(occ).into_par_iter().for_each(|(o, r)| trace_occluded(accel, mode, r, o, None));
+    /// Occlusion queries: shadow rays.
+    fn occluded(&self, accel: &Accel, mode: Mode, hint: &TraceHint, occ: &mut [bool]) {
+        let hint = TraceHint { kind: Some(RayKind::Shadow), ..*hint };
+        self.segments(occ).into_par_iter().for_each(|(o, r, _)| trace_occluded_hinted(accel, mode, &hint, r, o, None));
     }
 
     /// Results back in file order.

@@ -20,7 +20,7 @@ use crate::scene::Scene;
 
 pub use frame::Frame;
 pub use plan::RenderPlan;
-pub use settings::{DebugView, Mode, Modes, RayKind, RenderSettings};
+pub use settings::{DebugView, Mode, Modes, RayKind, RayOrder, RenderSettings};
 pub use stats::RenderStats;
 pub use tiles::render;
 

@@ -34,15 +34,55 @@ impl RayKind {
 pub enum Mode {
     /// One ray at a time: the reference.
     Single,
+    /// 2x2 packets in one SIMD register (Wald et al. 2001).
+    Packet4,
+    /// Large packets with first/last active ray and a frustum early-miss
+    /// test (Overbeck et al. 2008), SIMD over groups of 4/8/16 rays.
+    Ranged,
+    /// Partition traversal for divergent rays: the active rays are
+    /// compacted at every node.
+    Partition,
+    /// The fastest for each kind of ray (see `accel::traverse::auto_mode`).
+    Auto,
 }
 
 impl Mode {
     /// Every mode that exists, in the order the overlay lists them.
-    pub const ALL: [Mode; 1] = [Mode::Single];
+    pub const ALL: [Mode; 5] = [Mode::Single, Mode::Packet4, Mode::Ranged, Mode::Partition, Mode::Auto];
 
     pub fn name(self) -> &'static str {
         match self {
             Mode::Single => "single",
+            Mode::Packet4 => "packet4",
+            Mode::Ranged => "ranged",
+            Mode::Partition => "partition",
+            Mode::Auto => "auto",
+        }
+    }
+}
+
+/// The order of the rays inside a ranged packet (lecture slides 24-26).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum RayOrder {
+    /// Row by row.
+    #[value(name = "rowmajor")]
+    RowMajor,
+    /// The packet's four quadrants one after the other, row by row in each.
+    Quadrant,
+    /// Z-order (Morton) over the packet.
+    #[default]
+    Morton,
+}
+
+impl RayOrder {
+    pub const ALL: [RayOrder; 3] = [RayOrder::RowMajor, RayOrder::Quadrant, RayOrder::Morton];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RayOrder::RowMajor => "rowmajor",
+            RayOrder::Quadrant => "quadrant",
+            RayOrder::Morton => "morton",
         }
     }
 }
@@ -133,6 +173,11 @@ pub struct RenderSettings {
     /// ... and roughness <= this.
     pub mirror_roughness_max: f32,
     pub modes: Modes,
+    /// Side of a ranged packet in rays (packets of `packet_size`² rays),
+    /// 4..=32; 16 by default.
+    pub packet_size: u32,
+    /// Order of the rays inside a ranged packet.
+    pub ray_order: RayOrder,
     pub debug_view: DebugView,
     /// Sub-pixel offset of the primary rays in pixels, in [-0.5, 0.5]
     /// (0,0 = pixel centres; the viewer jitters it to accumulate anti-aliasing).
@@ -152,6 +197,8 @@ impl Default for RenderSettings {
             mirror_metallic_min: 0.5,
             mirror_roughness_max: 0.3,
             modes: Modes::default(),
+            packet_size: 16,
+            ray_order: RayOrder::default(),
             debug_view: DebugView::Shaded,
             jitter: [0.0, 0.0],
         }

@@ -13,7 +13,7 @@ use super::plan::{is_possible_mirror, RenderPlan};
 use super::settings::{DebugView, RayKind, RenderSettings};
 use super::shade;
 use super::{Frame, RenderStats, World};
-use crate::accel::traverse::{trace_closest, trace_occluded};
+use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
 use crate::accel::{Hit, Ray, RayCost};
 use crate::scene::{Camera, Light, HEADLIGHT_NAME};
 
@@ -187,7 +187,10 @@ impl Ctx<'_> {
             } else {
                 None
             };
-            trace_closest(&self.world.accel, settings.modes.get(kind), &s.rays, &mut s.hits, costs);
+            // Primary rays are the whole tile, row by row (packet modes use the layout).
+            let hint = TraceHint::new(settings, kind);
+            let hint = if kind == RayKind::Primary { hint.tile(tile.w) } else { hint };
+            trace_closest_hinted(&self.world.accel, settings.modes.get(kind), &hint, &s.rays, &mut s.hits, costs);
             add_time(stats, kind, t.elapsed(), s.rays.len());
             if heatmap {
                 for (p, c) in s.paths.iter().zip(&s.costs) {
@@ -220,9 +223,10 @@ impl Ctx<'_> {
                 } else {
                     None
                 };
-                trace_occluded(
+                trace_occluded_hinted(
                     &self.world.accel,
                     settings.modes.get(RayKind::Shadow),
+                    &TraceHint::new(settings, RayKind::Shadow),
                     &s.shadow_rays,
                     &mut s.occluded,
                     costs,

@@ -2,6 +2,12 @@
 //! result (ties broken by (t, instance, primitive), see `Hit::key`); only
 //! speed differs. `single` is the reference the others are tested against.
 
+pub mod frustum;
+pub mod lanes;
+pub mod order;
+pub mod packet4;
+pub mod partition;
+pub mod ranged;
 pub mod single;
 
 use glam::Vec3;
@@ -11,7 +17,8 @@ use super::bvh::Node;
 use super::ray::{Hit, Ray, RayCost};
 use super::triangle::RayPre;
 use super::Accel;
-use crate::render::Mode;
+use crate::render::{Mode, RayKind, RayOrder, RenderSettings};
+use crate::simd::Level;
 
 /// Relative padding of slab distances: Ize 2013 ("Robust BVH Ray
 /// Traversal") shows that scaling the far distance by 1 + 2*gamma(3)
@@ -61,6 +68,35 @@ pub fn slab(ray: &RayPre, node: &Node, tcull: f32) -> f32 {
     }
 }
 
+/// The slab test of a BLAS box, where distance culling must use the box's
+/// entry along the ray's shear axis `kz` rather than its full entry.
+///
+/// The t that `triangle::intersect` returns is a weighted mean (weights
+/// u, v, w of one sign) of the vertex depths `sz * (v - o)[kz]`, however
+/// inaccurate the weights are (ill-conditioned, huge or far-off triangles);
+/// those depths are computed with the same roundings as this box's kz
+/// plane distances, so they lie within [near[kz], far[kz]] exactly, and t
+/// can only fall short of near[kz] by its own rounding (`t_error_bound`,
+/// which callers add to `tcull`). The full entry (`max` over the three
+/// axes) can lie far beyond such a t: culling by it lost winning hits
+/// (tests/stress.rs, far from the origin). So: the box is entered when the
+/// ray meets it (`tnear <= pad_up(tfar)`, no cull distance) and its kz
+/// entry is within `tcull`; the kz entry is returned (ordering, cull on pop).
+#[inline(always)]
+pub fn slab_depth(ray: &RayPre, node: &Node, tcull: f32) -> f32 {
+    let t0 = (Vec3::from(node.min) - ray.origin) * ray.inv_dir;
+    let t1 = (Vec3::from(node.max) - ray.origin) * ray.inv_dir;
+    let (near, far) = if ray.robust { robust_near_far(t0, t1) } else { (t0.min(t1), t0.max(t1)) };
+    let tnear = near.max_element().max(ray.tmin);
+    let p = pad_up(far.min_element());
+    let tz = near[ray.kz];
+    if tnear <= p && tz <= tcull {
+        tz
+    } else {
+        f32::INFINITY
+    }
+}
+
 /// Near and far slab distances per axis, with a NaN distance (origin on the
 /// slab plane, infinite reciprocal) meaning "unconstrained".
 #[inline(always)]
@@ -94,19 +130,150 @@ pub fn alpha_passes(accel: &Accel, blas: &Blas, i: usize, u: f32, v: f32) -> boo
     alpha >= tri.cutoff
 }
 
+/// What the caller knows about a batch of rays, and the packet settings.
+/// Only speed depends on it: every mode gives the same results whatever
+/// the hint says.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TraceHint {
+    /// The kind of rays (None: unknown; `auto` then looks at the batch).
+    pub kind: Option<RayKind>,
+    /// The batch is a screen tile of this width, rays row by row (0: no
+    /// 2D layout).
+    pub tile_width: u32,
+    /// Side of a ranged packet in rays (`packet_size`² rays), clamped to 4..=32.
+    pub packet_size: u32,
+    /// Order of the rays inside a ranged packet.
+    pub ray_order: RayOrder,
+    /// SIMD instruction set (None: the best this CPU has, see `Level::best`).
+    pub simd: Option<Level>,
+}
+
+impl Default for TraceHint {
+    fn default() -> Self {
+        TraceHint { kind: None, tile_width: 0, packet_size: 16, ray_order: RayOrder::default(), simd: None }
+    }
+}
+
+impl TraceHint {
+    /// Rays of `kind` with the packet settings of `settings`.
+    pub fn new(settings: &RenderSettings, kind: RayKind) -> TraceHint {
+        TraceHint {
+            kind: Some(kind),
+            packet_size: settings.packet_size,
+            ray_order: settings.ray_order,
+            ..TraceHint::default()
+        }
+    }
+
+    /// The batch is a screen tile `width` rays wide, row by row.
+    pub fn tile(self, width: usize) -> TraceHint {
+        TraceHint { tile_width: width as u32, ..self }
+    }
+
+    pub fn packet_side(&self) -> usize {
+        self.packet_size.clamp(4, 32) as usize
+    }
+
+    pub fn packet_rays(&self) -> usize {
+        self.packet_side() * self.packet_side()
+    }
+
+    pub fn level(&self) -> Level {
+        self.simd.unwrap_or_else(Level::best)
+    }
+}
+
+/// The mode (and hint) `Mode::Auto` uses for a batch: the fastest measured
+/// for its kind of rays (see BENCHMARKS.md).
+///
+/// - primary and shadow rays (coherent: a common origin, or segments to a
+///   common light): `ranged`, with the hint's packet settings;
+/// - reflection/refraction rays (divergent): `packet4` with the widest SIMD
+///   level (4x4 = 16-ray packets with AVX-512, 8 with AVX2), which beats
+///   both `partition` and `single` there;
+/// - rays of unknown kind: a cheap coherence measure decides, a shared
+///   origin (compared bit by bit on up to 16 rays spread over the batch)
+///   or all-finite segment ends meaning coherent.
+pub fn auto_mode(hint: &TraceHint, rays: &[Ray]) -> (Mode, TraceHint) {
+    let coherent = match hint.kind {
+        Some(RayKind::Primary | RayKind::Shadow) => true,
+        Some(RayKind::Secondary) => false,
+        None => looks_coherent(rays),
+    };
+    if coherent {
+        (Mode::Ranged, *hint)
+    } else {
+        (Mode::Packet4, TraceHint { simd: Some(hint.level()), ..*hint })
+    }
+}
+
+/// A shared origin, or every ray a finite segment (shadow rays), judged
+/// from up to 16 rays spread over the batch.
+fn looks_coherent(rays: &[Ray]) -> bool {
+    let Some(first) = rays.first() else { return false };
+    let step = rays.len().div_ceil(16).max(1);
+    let o = first.origin.to_array().map(f32::to_bits);
+    let sample = || rays.iter().step_by(step);
+    sample().all(|r| r.origin.to_array().map(f32::to_bits) == o) || sample().all(|r| r.tmax.is_finite())
+}
+
 /// Closest hits for a batch of rays. Invalid rays (see `Ray::is_valid`) miss.
 /// `costs`, when given, receives each ray's work.
 pub fn trace_closest(accel: &Accel, mode: Mode, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
-    assert_eq!(rays.len(), hits.len());
-    match mode {
-        Mode::Single => single::closest_batch(accel, rays, hits, costs),
-    }
+    trace_closest_hinted(accel, mode, &TraceHint::default(), rays, hits, costs)
 }
 
 /// Occlusion for a batch of rays: true when anything is hit in [tmin, tmax].
 pub fn trace_occluded(accel: &Accel, mode: Mode, rays: &[Ray], occluded: &mut [bool], costs: Option<&mut [RayCost]>) {
+    trace_occluded_hinted(accel, mode, &TraceHint::default(), rays, occluded, costs)
+}
+
+/// `trace_closest` with what the caller knows about the batch.
+pub fn trace_closest_hinted(
+    accel: &Accel,
+    mode: Mode,
+    hint: &TraceHint,
+    rays: &[Ray],
+    hits: &mut [Hit],
+    costs: Option<&mut [RayCost]>,
+) {
+    assert_eq!(rays.len(), hits.len());
+    if let Some(c) = &costs {
+        assert_eq!(c.len(), rays.len());
+    }
+    match mode {
+        Mode::Single => single::closest_batch(accel, rays, hits, costs),
+        Mode::Packet4 => packet4::closest_batch(accel, hint, rays, hits, costs),
+        Mode::Ranged => ranged::closest_batch(accel, hint, rays, hits, costs),
+        Mode::Partition => partition::closest_batch(accel, hint, rays, hits, costs),
+        Mode::Auto => {
+            let (mode, hint) = auto_mode(hint, rays);
+            trace_closest_hinted(accel, mode, &hint, rays, hits, costs)
+        }
+    }
+}
+
+/// `trace_occluded` with what the caller knows about the batch.
+pub fn trace_occluded_hinted(
+    accel: &Accel,
+    mode: Mode,
+    hint: &TraceHint,
+    rays: &[Ray],
+    occluded: &mut [bool],
+    costs: Option<&mut [RayCost]>,
+) {
     assert_eq!(rays.len(), occluded.len());
+    if let Some(c) = &costs {
+        assert_eq!(c.len(), rays.len());
+    }
     match mode {
         Mode::Single => single::occluded_batch(accel, rays, occluded, costs),
+        Mode::Packet4 => packet4::occluded_batch(accel, hint, rays, occluded, costs),
+        Mode::Ranged => ranged::occluded_batch(accel, hint, rays, occluded, costs),
+        Mode::Partition => partition::occluded_batch(accel, hint, rays, occluded, costs),
+        Mode::Auto => {
+            let (mode, hint) = auto_mode(hint, rays);
+            trace_occluded_hinted(accel, mode, &hint, rays, occluded, costs)
+        }
     }
 }

@@ -2,7 +2,7 @@
 
 use super::super::build::MAX_DEPTH;
 use super::super::triangle::{intersect, t_error_bound, RayPre};
-use super::{alpha_passes, pad_up, slab};
+use super::{alpha_passes, pad_up, slab, slab_depth};
 use crate::accel::tlas::grown;
 use crate::accel::{Accel, Blas, Hit, Node, Ray, RayCost};
 
@@ -165,7 +165,7 @@ fn blas_closest(accel: &Accel, blas: &Blas, inst: u32, ray: &RayPre, hit: &mut H
     // Boxes are tested with tmin lowered by the same slack: a triangle whose
     // true hit lies just before tmin can come out inside the interval.
     let boxes = RayPre { tmin: ray.tmin - slack, ..*ray };
-    let mut tnode = slab(&boxes, &nodes[0], pad_up(hit.t) + slack);
+    let mut tnode = slab_depth(&boxes, &nodes[0], pad_up(hit.t) + slack);
     if tnode == f32::INFINITY {
         return;
     }
@@ -189,8 +189,8 @@ fn blas_closest(accel: &Accel, blas: &Blas, inst: u32, ray: &RayPre, hit: &mut H
             } else {
                 let tcull = pad_up(hit.t) + slack;
                 let (mut near, mut far) = (n.left_first, n.left_first + 1);
-                let mut tn = slab(&boxes, &nodes[near as usize], tcull);
-                let mut tf = slab(&boxes, &nodes[far as usize], tcull);
+                let mut tn = slab_depth(&boxes, &nodes[near as usize], tcull);
+                let mut tf = slab_depth(&boxes, &nodes[far as usize], tcull);
                 if tf < tn {
                     std::mem::swap(&mut tn, &mut tf);
                     std::mem::swap(&mut near, &mut far);
@@ -229,7 +229,7 @@ fn blas_any(accel: &Accel, blas: &Blas, ray: &RayPre, cost: &mut RayCost) -> boo
     let mut stack = [0u32; MAX_DEPTH];
     let mut sp = 0;
     let mut node = 0u32;
-    if slab(&boxes, &nodes[0], tcull) == f32::INFINITY {
+    if slab_depth(&boxes, &nodes[0], tcull) == f32::INFINITY {
         return false;
     }
     loop {
@@ -248,8 +248,8 @@ fn blas_any(accel: &Accel, blas: &Blas, ray: &RayPre, cost: &mut RayCost) -> boo
             }
         } else {
             let l = n.left_first;
-            let hl = slab(&boxes, &nodes[l as usize], tcull) != f32::INFINITY;
-            let hr = slab(&boxes, &nodes[l as usize + 1], tcull) != f32::INFINITY;
+            let hl = slab_depth(&boxes, &nodes[l as usize], tcull) != f32::INFINITY;
+            let hr = slab_depth(&boxes, &nodes[l as usize + 1], tcull) != f32::INFINITY;
             match (hl, hr) {
                 (true, true) => {
                     stack[sp] = l + 1;

@@ -1,0 +1,885 @@
+//! Structure-of-arrays rays and the per-lane kernels every packet mode
+//! shares: the slab test and the watertight triangle test of `L` rays at
+//! once (`L` = the [`Simd`] width), performing per lane exactly the float
+//! operations of [`super::slab`] and [`crate::accel::triangle::intersect`]
+//! in the same order, so every lane's result is bit-identical to the
+//! single-ray kernels'.
+//!
+//! Lanes are grouped: group `g` is lanes `g*L .. g*L + L`. Per group the
+//! packet keeps bit masks (bit k = lane `g*L + k`) of the lanes that are
+//! alive (a valid ray that is not yet occluded) and of those that need the
+//! robust slab path.
+
+// Kernels take the packet's parallel arrays and index them by lane/group.
+#![allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+
+use glam::Vec3;
+
+use super::super::blas::Blas;
+use super::super::bvh::Node;
+use super::super::ray::Ray;
+use super::super::tlas::AccelInstance;
+use super::super::triangle::RayPre;
+use super::{alpha_passes, pad_up, SLAB_PAD};
+use crate::accel::Accel;
+use crate::simd::{Float, Mask, Simd};
+
+/// Widest lane group any kernel uses; arrays are padded to a multiple of it.
+pub const MAX_LANES: usize = 16;
+
+/// `(kx, ky, kz)` of the watertight test per permutation id `kz * 2 + swapped`.
+pub const PERMS: [(usize, usize, usize); 6] = [(1, 2, 0), (2, 1, 0), (2, 0, 1), (0, 2, 1), (0, 1, 2), (1, 0, 2)];
+/// Relative widening of the per-ray BLAS slack (see `Soa::bslack`).
+pub const BSLACK_WIDEN: f32 = 1e-5;
+/// `Soa::gperm` of a group whose lanes do not share one permutation.
+pub const MIXED: u8 = u8::MAX;
+
+/// Rays in structure-of-arrays form with their precomputed constants.
+#[derive(Default)]
+pub struct Soa {
+    /// Lanes in use.
+    pub n: usize,
+    /// Group width this was filled for.
+    pub lanes: usize,
+    pub ox: Vec<f32>,
+    pub oy: Vec<f32>,
+    pub oz: Vec<f32>,
+    pub dx: Vec<f32>,
+    pub dy: Vec<f32>,
+    pub dz: Vec<f32>,
+    pub ix: Vec<f32>,
+    pub iy: Vec<f32>,
+    pub iz: Vec<f32>,
+    pub tmin: Vec<f32>,
+    /// Per lane: the tmin of box tests, lowered by the cull slack as
+    /// `single` does (a triangle whose true hit lies just before tmin may
+    /// still come out inside the interval): TLAS (`tslack`) and BLAS
+    /// (`bslack`) levels.
+    pub tmin_t: Vec<f32>,
+    pub tmin_b: Vec<f32>,
+    pub tmax: Vec<f32>,
+    /// Origin components in the watertight test's (kx, ky, kz) order.
+    pub okx: Vec<f32>,
+    pub oky: Vec<f32>,
+    pub okz: Vec<f32>,
+    pub sx: Vec<f32>,
+    pub sy: Vec<f32>,
+    pub sz: Vec<f32>,
+    /// Permutation id per lane (see [`PERMS`]).
+    pub perm: Vec<u8>,
+    /// The shear axis kz per lane, as 0.0, 1.0 or 2.0 (for gathers).
+    pub kzf: Vec<f32>,
+    /// Per group: the permutation all its lanes share, or [`MIXED`].
+    pub gperm: Vec<u8>,
+    /// Per group: lanes with kx == 0, kx == 1, ky == 0, ky == 1, kz == 0, kz == 1.
+    pub perm_bits: Vec<[u32; 6]>,
+    /// Per group: lanes that need the robust slab path (`RayPre::robust`).
+    pub robust: Vec<u32>,
+    /// Some lane does.
+    pub any_robust: bool,
+    /// Per lane: the TLAS box growth and cull slack (`Accel::tlas_slack`).
+    pub grow: Vec<f32>,
+    pub tslack: Vec<f32>,
+    /// Per lane: a BLAS cull slack at least `triangle::t_error_bound` of
+    /// every BLAS root box (the TLAS slack bounds the t error of any triangle
+    /// in the scene; widened by 1e-5 against its own rounding).
+    pub bslack: Vec<f32>,
+    /// Largest `grow` of the lanes.
+    pub grow_max: f32,
+    /// Sum of the directions of the lanes filled (child ordering, frustum axis).
+    pub dir_sum: Vec3,
+}
+
+impl Soa {
+    fn resize(&mut self, n: usize, lanes: usize) {
+        let cap = n.div_ceil(MAX_LANES) * MAX_LANES + MAX_LANES;
+        let groups = cap / lanes;
+        self.n = n;
+        self.lanes = lanes;
+        for v in [
+            &mut self.ox,
+            &mut self.oy,
+            &mut self.oz,
+            &mut self.dx,
+            &mut self.dy,
+            &mut self.dz,
+            &mut self.ix,
+            &mut self.iy,
+            &mut self.iz,
+            &mut self.tmin,
+            &mut self.tmin_t,
+            &mut self.tmin_b,
+            &mut self.tmax,
+            &mut self.okx,
+            &mut self.oky,
+            &mut self.okz,
+            &mut self.sx,
+            &mut self.sy,
+            &mut self.sz,
+            &mut self.grow,
+            &mut self.tslack,
+            &mut self.bslack,
+            &mut self.kzf,
+        ] {
+            v.clear();
+            v.resize(cap, 0.0);
+        }
+        self.perm.clear();
+        self.perm.resize(cap, 0);
+        self.gperm.clear();
+        self.gperm.resize(groups, 0);
+        self.perm_bits.clear();
+        self.perm_bits.resize(groups, [0; 6]);
+        self.robust.clear();
+        self.robust.resize(groups, 0);
+        self.dir_sum = Vec3::ZERO;
+        self.grow_max = 0.0;
+        self.any_robust = false;
+    }
+
+    /// Number of lane groups covering `n` lanes.
+    #[inline]
+    pub fn groups(&self) -> usize {
+        self.n.div_ceil(self.lanes)
+    }
+
+    /// Fills lanes with `rays[order[i]]` (all rays when `order` is None) in
+    /// world space; sets `alive` (one word per group) to the lanes that can
+    /// hit anything and `hits` to their initial state. Invalid rays, and rays
+    /// whose padded tmax is NaN (tmax = -inf, which `single` never traverses),
+    /// are dead from the start.
+    #[inline(always)]
+    pub fn fill_world<S: Simd>(
+        &mut self,
+        s: S,
+        accel: &Accel,
+        rays: &[Ray],
+        order: Option<&[u32]>,
+        alive: &mut Vec<u32>,
+        hits: &mut Hits,
+    ) {
+        let lanes = S::LANES;
+        let tlas = accel.lone_instance.is_none();
+        let n = order.map_or(rays.len(), <[u32]>::len);
+        self.resize(n, lanes);
+        let groups = self.gperm.len();
+        alive.clear();
+        alive.resize(groups, 0);
+        hits.reset(self.ox.len());
+        let mut sum = Vec3::ZERO;
+        for g in 0..n.div_ceil(lanes) {
+            let mut f = [[0f32; MAX_LANES]; 8];
+            let mut bits = 0u32;
+            for k in 0..lanes.min(n - g * lanes) {
+                let i = g * lanes + k;
+                let ri = order.map_or(i, |o| o[i] as usize);
+                // u32::MAX in `order`: a padding lane.
+                let Some(ray) = rays.get(ri) else { continue };
+                if !ray.is_valid() || pad_up(ray.tmax).is_nan() {
+                    continue;
+                }
+                bits |= 1 << k;
+                let (o, d) = (ray.origin, ray.dir);
+                (f[0][k], f[1][k], f[2][k], f[3][k], f[4][k], f[5][k]) = (o.x, o.y, o.z, d.x, d.y, d.z);
+                (f[6][k], f[7][k]) = (ray.tmin, ray.tmax);
+                sum += d;
+                hits.t[i] = ray.tmax;
+                hits.tcull[i] = pad_up(ray.tmax);
+                let (grow, slack) = accel.tlas_slack(ray);
+                if tlas {
+                    self.grow[i] = grow;
+                    self.tslack[i] = slack;
+                    self.tmin_t[i] = ray.tmin - slack;
+                    self.grow_max = self.grow_max.max(grow);
+                }
+                self.bslack[i] = slack * (1.0 + BSLACK_WIDEN);
+                self.tmin_b[i] = ray.tmin - self.bslack[i];
+            }
+            alive[g] = bits;
+            let o = [s.load(&f[0]), s.load(&f[1]), s.load(&f[2])];
+            let d = [s.load(&f[3]), s.load(&f[4]), s.load(&f[5])];
+            precompute(s, self, g, o, d, s.load(&f[6]), s.load(&f[7]), bits);
+        }
+        self.dir_sum = sum;
+    }
+
+    /// Fills the lanes of groups `g0..=g1` set in `act` with the object-space
+    /// rays of `inst`: exactly `RayPre::new(&inst.to_object(ray))` (glam's
+    /// `transform_point3`/`transform_vector3` operation by operation) of the
+    /// world rays in `world`.
+    #[inline(always)]
+    pub fn fill_object<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, act: &[u32], g0: usize, g1: usize) {
+        if self.n != world.n || self.lanes != S::LANES || self.ox.len() != world.ox.len() {
+            self.resize(world.n, S::LANES);
+        }
+        let m = &inst.world_to_object;
+        let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
+        for g in g0..=g1 {
+            let b = g * S::LANES;
+            let (ox, oy, oz) = (s.load(&world.ox[b..]), s.load(&world.oy[b..]), s.load(&world.oz[b..]));
+            let (dx, dy, dz) = (s.load(&world.dx[b..]), s.load(&world.dy[b..]), s.load(&world.dz[b..]));
+            let mut o = [ox; 3];
+            let mut d = [dx; 3];
+            for c in 0..3 {
+                o[c] = s.splat(xa[c]) * ox + s.splat(ya[c]) * oy + s.splat(za[c]) * oz + s.splat(t[c]);
+                d[c] = s.splat(xa[c]) * dx + s.splat(ya[c]) * dy + s.splat(za[c]) * dz;
+            }
+            let (tmin, tmax) = (s.load(&world.tmin[b..]), s.load(&world.tmax[b..]));
+            precompute(s, self, g, o, d, tmin, tmax, act[g]);
+            s.load(&world.bslack[b..]).store(&mut self.bslack[b..]);
+            s.load(&world.tmin_b[b..]).store(&mut self.tmin_b[b..]);
+        }
+        // The sum of the transformed directions (the map is linear).
+        self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
+    }
+
+    /// Fills lanes `0..lanes.len()` with the world lanes `lanes` of
+    /// `world`, in the object space of `inst` (as `fill_object`), compacted.
+    #[inline(always)]
+    pub fn fill_gathered<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, lanes: &[u32]) {
+        let n = lanes.len();
+        self.resize(n, S::LANES);
+        let m = &inst.world_to_object;
+        let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
+        for g in 0..n.div_ceil(S::LANES) {
+            let b = g * S::LANES;
+            let cnt = S::LANES.min(n - b);
+            let mut idx = [lanes[b]; MAX_LANES];
+            idx[..cnt].copy_from_slice(&lanes[b..b + cnt]);
+            let w = world;
+            let [ox, oy, oz, dx, dy, dz, tmin, tmax, bslack, tmin_b] = s.gather_many(
+                [&w.ox, &w.oy, &w.oz, &w.dx, &w.dy, &w.dz, &w.tmin, &w.tmax, &w.bslack, &w.tmin_b],
+                &idx,
+            );
+            let mut o = [ox, oy, oz];
+            let mut d = [dx, dy, dz];
+            if !inst.identity {
+                for c in 0..3 {
+                    o[c] = s.splat(xa[c]) * ox + s.splat(ya[c]) * oy + s.splat(za[c]) * oz + s.splat(t[c]);
+                    d[c] = s.splat(xa[c]) * dx + s.splat(ya[c]) * dy + s.splat(za[c]) * dz;
+                }
+            }
+            let act = if cnt >= 32 { u32::MAX } else { (1u32 << cnt) - 1 };
+            precompute(s, self, g, o, d, tmin, tmax, act);
+            bslack.store(&mut self.bslack[b..]);
+            tmin_b.store(&mut self.tmin_b[b..]);
+        }
+        self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
+    }
+
+    /// The scalar constants of lane `i` (for scalar fallbacks).
+    pub fn pre(&self, i: usize) -> RayPre {
+        let p = PERMS[self.perm[i] as usize];
+        let inv_dir = Vec3::new(self.ix[i], self.iy[i], self.iz[i]);
+        RayPre {
+            origin: Vec3::new(self.ox[i], self.oy[i], self.oz[i]),
+            dir: Vec3::new(self.dx[i], self.dy[i], self.dz[i]),
+            inv_dir,
+            tmin: self.tmin[i],
+            tmax: self.tmax[i],
+            kx: p.0,
+            ky: p.1,
+            kz: p.2,
+            sx: self.sx[i],
+            sy: self.sy[i],
+            sz: self.sz[i],
+            robust: !inv_dir.is_finite(),
+        }
+    }
+}
+
+/// `v[0]` where `is0`, else `v[1]` where `is1`, else `v[2]`.
+#[inline(always)]
+fn pick3<S: Simd>(is0: S::M, is1: S::M, v: &[S::F; 3]) -> S::F {
+    S::F::select(is0, v[0], S::F::select(is1, v[1], v[2]))
+}
+
+/// `RayPre::new` of the lanes of group `g` (origins `o`, directions `d`),
+/// stored into `r`; `act` are the lanes that matter (group summaries).
+#[inline(always)]
+fn precompute<S: Simd>(s: S, r: &mut Soa, g: usize, o: [S::F; 3], d: [S::F; 3], tmin: S::F, tmax: S::F, act: u32) {
+    let b = g * S::LANES;
+    let (zero, one, inf) = (s.splat(0.0), s.splat(1.0), s.splat(f32::INFINITY));
+    let a = [d[0].abs(), d[1].abs(), d[2].abs()];
+    // The dominant axis kz, as `RayPre::new` picks it.
+    let m0 = a[0].ge(a[1]) & a[0].ge(a[2]);
+    let m1 = a[1].ge(a[2]).and_not(m0);
+    let m2 = !(m0 | m1);
+    let dkz = pick3::<S>(m0, m1, &d);
+    let sw = dkz.lt(zero);
+    let (nsw, m) = (!sw, [m0, m1, m2]);
+    // kx = (kz + 1) % 3 and ky = (kx + 1) % 3, swapped when d[kz] < 0.
+    let kx0 = (m[1] & sw) | (m[2] & nsw);
+    let kx1 = (m[0] & nsw) | (m[2] & sw);
+    let ky0 = (m[1] & nsw) | (m[2] & sw);
+    let ky1 = (m[0] & sw) | (m[2] & nsw);
+    let dkx = pick3::<S>(kx0, kx1, &d);
+    let dky = pick3::<S>(ky0, ky1, &d);
+    let inv = [one / d[0], one / d[1], one / d[2]];
+    // (No closures in SIMD code: they would not inherit the target features.)
+    o[0].store(&mut r.ox[b..]);
+    o[1].store(&mut r.oy[b..]);
+    o[2].store(&mut r.oz[b..]);
+    d[0].store(&mut r.dx[b..]);
+    d[1].store(&mut r.dy[b..]);
+    d[2].store(&mut r.dz[b..]);
+    inv[0].store(&mut r.ix[b..]);
+    inv[1].store(&mut r.iy[b..]);
+    inv[2].store(&mut r.iz[b..]);
+    tmin.store(&mut r.tmin[b..]);
+    tmax.store(&mut r.tmax[b..]);
+    pick3::<S>(kx0, kx1, &o).store(&mut r.okx[b..]);
+    pick3::<S>(ky0, ky1, &o).store(&mut r.oky[b..]);
+    pick3::<S>(m0, m1, &o).store(&mut r.okz[b..]);
+    (dkx / dkz).store(&mut r.sx[b..]);
+    (dky / dkz).store(&mut r.sy[b..]);
+    (one / dkz).store(&mut r.sz[b..]);
+    S::F::select(m0, zero, S::F::select(m1, one, s.splat(2.0))).store(&mut r.kzf[b..]);
+    let finite = inv[0].abs().lt(inf) & inv[1].abs().lt(inf) & inv[2].abs().lt(inf);
+    r.robust[g] = (!finite).bits() & act;
+    r.any_robust |= r.robust[g] != 0;
+    r.perm_bits[g] = [kx0.bits(), kx1.bits(), ky0.bits(), ky1.bits(), m0.bits(), m1.bits()];
+    for k in 0..S::LANES {
+        let kz = if m0.bits() & (1 << k) != 0 {
+            0
+        } else if m1.bits() & (1 << k) != 0 {
+            1
+        } else {
+            2
+        };
+        r.perm[b + k] = (kz * 2 + usize::from(sw.bits() & (1 << k) != 0)) as u8;
+    }
+    let uniform = |bits: u32| bits & act == 0 || bits & act == act;
+    r.gperm[g] = if act == 0 {
+        0
+    } else if uniform(m0.bits()) && uniform(m1.bits()) && uniform(sw.bits()) {
+        r.perm[b + act.trailing_zeros() as usize]
+    } else {
+        MIXED
+    };
+}
+
+/// Per-lane results: the closest hit so far (or occlusion) and the cull distance.
+#[derive(Default)]
+pub struct Hits {
+    pub t: Vec<f32>,
+    /// `pad_up(t)` (closest hit) or `pad_up(tmax)` (occlusion).
+    pub tcull: Vec<f32>,
+    pub u: Vec<f32>,
+    pub v: Vec<f32>,
+    pub inst: Vec<u32>,
+    pub prim: Vec<u32>,
+    pub occluded: Vec<bool>,
+    /// Per-lane work, when asked for.
+    pub nodes: Vec<u32>,
+    pub tris: Vec<u32>,
+    pub track: bool,
+}
+
+impl Hits {
+    fn reset(&mut self, cap: usize) {
+        for v in [&mut self.t, &mut self.tcull, &mut self.u, &mut self.v] {
+            v.clear();
+            v.resize(cap, f32::NEG_INFINITY);
+        }
+        self.u.fill(0.0);
+        self.v.fill(0.0);
+        for v in [&mut self.inst, &mut self.prim] {
+            v.clear();
+            v.resize(cap, u32::MAX);
+        }
+        self.occluded.clear();
+        self.occluded.resize(cap, false);
+        if self.track {
+            for v in [&mut self.nodes, &mut self.tris] {
+                v.clear();
+                v.resize(cap, 0);
+            }
+        }
+    }
+
+    /// Makes every array at least `cap` long (values unspecified).
+    pub fn resize(&mut self, cap: usize) {
+        if self.t.len() < cap {
+            for v in [&mut self.t, &mut self.tcull, &mut self.u, &mut self.v] {
+                v.resize(cap, 0.0);
+            }
+            self.inst.resize(cap, u32::MAX);
+            self.prim.resize(cap, u32::MAX);
+            self.occluded.resize(cap, false);
+        }
+        if self.track && self.nodes.len() < cap {
+            self.nodes.resize(cap, 0);
+            self.tris.resize(cap, 0);
+        }
+    }
+
+    /// Counts one node visit for every lane set in `bits` of group `g`.
+    #[inline(always)]
+    pub fn count_nodes(&mut self, g: usize, lanes: usize, bits: u32) {
+        if self.track {
+            add_bits(&mut self.nodes, g * lanes, bits, 1);
+        }
+    }
+
+    /// Counts `n` triangle tests for every lane set in `bits` of group `g`.
+    #[inline(always)]
+    pub fn count_tris(&mut self, g: usize, lanes: usize, bits: u32, n: u32) {
+        if self.track {
+            add_bits(&mut self.tris, g * lanes, bits, n);
+        }
+    }
+}
+
+fn add_bits(v: &mut [u32], base: usize, mut bits: u32, n: u32) {
+    while bits != 0 {
+        let k = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        v[base + k] += n;
+    }
+}
+
+/// Iterates the set bits of a mask, lowest first.
+#[inline(always)]
+pub fn for_bits(mut bits: u32, mut f: impl FnMut(usize)) {
+    while bits != 0 {
+        let k = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        f(k);
+    }
+}
+
+// ---------------------------------------------------------------- slab
+
+/// The slab test of the lanes of group `g` against `node` with per-lane
+/// cull distances `tcull`: the lanes that enter it, and their entry
+/// distances. Per lane exactly [`super::slab`].
+///
+/// With `grow`, the box is first grown by a per-lane amount on every side,
+/// as `tlas::grown` does (the TLAS allowance of `Accel::tlas_slack`).
+/// `tmin` is the per-lane array of box-test tmin (`Soa::tmin_t`/`tmin_b`).
+///
+/// `depth`: a BLAS box, tested as [`super::slab_depth`] (distance culling by
+/// the entry along each lane's shear axis kz); else as [`super::slab`].
+#[inline(always)]
+pub fn slab_group<S: Simd>(
+    s: S,
+    r: &Soa,
+    g: usize,
+    node: &Node,
+    tmin: &[f32],
+    tcull: S::F,
+    grow: Option<S::F>,
+    depth: bool,
+) -> (S::M, S::F) {
+    let b = g * S::LANES;
+    let o = [s.load(&r.ox[b..]), s.load(&r.oy[b..]), s.load(&r.oz[b..])];
+    let inv = [s.load(&r.ix[b..]), s.load(&r.iy[b..]), s.load(&r.iz[b..])];
+    let kz = if depth { Some((s.mask(r.perm_bits[g][4]), s.mask(r.perm_bits[g][5]))) } else { None };
+    slab_core(s, o, inv, s.load(&tmin[b..]), r.robust[g], node, tcull, grow, kz)
+}
+
+/// As [`slab_group`] for the lanes `idx[..LANES]` of `r` (gathered).
+#[inline(always)]
+pub fn slab_gather<S: Simd>(
+    s: S,
+    r: &Soa,
+    idx: &[u32],
+    node: &Node,
+    tmin: &[f32],
+    tcull: S::F,
+    grow: Option<S::F>,
+    depth: bool,
+) -> (S::M, S::F) {
+    let [ox, oy, oz, ix, iy, iz, tmin, kzf] =
+        s.gather_many([&r.ox, &r.oy, &r.oz, &r.ix, &r.iy, &r.iz, tmin, &r.kzf], idx);
+    let kz = if depth { Some((kzf.eq(s.splat(0.0)), kzf.eq(s.splat(1.0)))) } else { None };
+    let mut robust = 0;
+    if r.any_robust {
+        for (k, &i) in idx[..S::LANES].iter().enumerate() {
+            let (g, l) = (i as usize / S::LANES, i as usize % S::LANES);
+            robust |= ((r.robust[g] >> l) & 1) << k;
+        }
+    }
+    slab_core(s, [ox, oy, oz], [ix, iy, iz], tmin, robust, node, tcull, grow, kz)
+}
+
+#[inline(always)]
+fn slab_core<S: Simd>(
+    s: S,
+    o: [S::F; 3],
+    inv: [S::F; 3],
+    tmin: S::F,
+    robust: u32,
+    node: &Node,
+    tcull: S::F,
+    grow: Option<S::F>,
+    kz: Option<(S::M, S::M)>,
+) -> (S::M, S::F) {
+    let (mut lo, mut hi) = (
+        [s.splat(node.min[0]), s.splat(node.min[1]), s.splat(node.min[2])],
+        [s.splat(node.max[0]), s.splat(node.max[1]), s.splat(node.max[2])],
+    );
+    if let Some(gr) = grow {
+        lo = [lo[0] - gr, lo[1] - gr, lo[2] - gr];
+        hi = [hi[0] + gr, hi[1] + gr, hi[2] + gr];
+    }
+    let t0x = (lo[0] - o[0]) * inv[0];
+    let t1x = (hi[0] - o[0]) * inv[0];
+    let t0y = (lo[1] - o[1]) * inv[1];
+    let t1y = (hi[1] - o[1]) * inv[1];
+    let t0z = (lo[2] - o[2]) * inv[2];
+    let t1z = (hi[2] - o[2]) * inv[2];
+    let (mut nx, mut fx) = (t0x.min(t1x), t0x.max(t1x));
+    let (mut ny, mut fy) = (t0y.min(t1y), t0y.max(t1y));
+    let (mut nz, mut fz) = (t0z.min(t1z), t0z.max(t1z));
+    if robust != 0 {
+        let rm = s.mask(robust);
+        let (ninf, inf) = (s.splat(f32::NEG_INFINITY), s.splat(f32::INFINITY));
+        let mx = (t0x.is_nan() | t1x.is_nan()) & rm;
+        let my = (t0y.is_nan() | t1y.is_nan()) & rm;
+        let mz = (t0z.is_nan() | t1z.is_nan()) & rm;
+        nx = S::F::select(mx, ninf, nx);
+        fx = S::F::select(mx, inf, fx);
+        ny = S::F::select(my, ninf, ny);
+        fy = S::F::select(my, inf, fy);
+        nz = S::F::select(mz, ninf, nz);
+        fz = S::F::select(mz, inf, fz);
+    }
+    let tnear = nx.max(ny.max(nz)).max(tmin);
+    let far = fx.min(fy.min(fz));
+    let p = far + far.abs() * s.splat(SLAB_PAD);
+    if let Some((k0, k1)) = kz {
+        let tz = pick3::<S>(k0, k1, &[nx, ny, nz]);
+        return (tnear.le(p) & tz.le(tcull), tz);
+    }
+    let tfar = tcull.min(p);
+    (tnear.le(tfar), tnear)
+}
+
+// ---------------------------------------------------------------- triangles
+
+/// Per-group ray constants of the watertight test.
+struct GroupRay<F> {
+    okx: F,
+    oky: F,
+    okz: F,
+    sx: F,
+    sy: F,
+    sz: F,
+    tmin: F,
+}
+
+impl<F: Float> GroupRay<F> {
+    #[inline(always)]
+    fn load<S: Simd<F = F>>(s: S, r: &Soa, b: usize) -> GroupRay<F> {
+        GroupRay {
+            okx: s.load(&r.okx[b..]),
+            oky: s.load(&r.oky[b..]),
+            okz: s.load(&r.okz[b..]),
+            sx: s.load(&r.sx[b..]),
+            sy: s.load(&r.sy[b..]),
+            sz: s.load(&r.sz[b..]),
+            tmin: s.load(&r.tmin[b..]),
+        }
+    }
+}
+
+/// Picks the (kx, ky, kz) components of a vertex per lane.
+trait Pick<S: Simd> {
+    fn pick(&self, s: S, v: &Vec3) -> (S::F, S::F, S::F);
+}
+
+/// All lanes share one permutation.
+struct Uniform(usize, usize, usize);
+
+impl<S: Simd> Pick<S> for Uniform {
+    #[inline(always)]
+    fn pick(&self, s: S, v: &Vec3) -> (S::F, S::F, S::F) {
+        (s.splat(v[self.0]), s.splat(v[self.1]), s.splat(v[self.2]))
+    }
+}
+
+/// Lanes differ: select per lane.
+struct Mixed<M>([M; 6]);
+
+impl<S: Simd> Pick<S> for Mixed<S::M> {
+    #[inline(always)]
+    fn pick(&self, s: S, v: &Vec3) -> (S::F, S::F, S::F) {
+        let xyz = [s.splat(v.x), s.splat(v.y), s.splat(v.z)];
+        let m = &self.0;
+        (pick3::<S>(m[0], m[1], &xyz), pick3::<S>(m[2], m[3], &xyz), pick3::<S>(m[4], m[5], &xyz))
+    }
+}
+
+/// Lanes hit in the interval, and their t, u, v.
+type Candidates<S> = (<S as Simd>::M, <S as Simd>::F, <S as Simd>::F, <S as Simd>::F);
+
+/// The watertight test of one triangle against the lanes in `active`:
+/// the lanes hit in `[tmin, tmax]`, and t, u, v. Per lane exactly
+/// `triangle::intersect` (edge functions recomputed in f64 when zero).
+#[inline(always)]
+fn woop<S: Simd, P: Pick<S>>(
+    s: S,
+    p: &P,
+    r: &GroupRay<S::F>,
+    tri: &[Vec3; 3],
+    tmax: S::F,
+    active: S::M,
+) -> Option<Candidates<S>> {
+    let (a0, a1, a2) = p.pick(s, &tri[0]);
+    let (b0, b1, b2) = p.pick(s, &tri[1]);
+    let (c0, c1, c2) = p.pick(s, &tri[2]);
+    let (akx, aky, akz) = (a0 - r.okx, a1 - r.oky, a2 - r.okz);
+    let (bkx, bky, bkz) = (b0 - r.okx, b1 - r.oky, b2 - r.okz);
+    let (ckx, cky, ckz) = (c0 - r.okx, c1 - r.oky, c2 - r.okz);
+    let ax = akx - r.sx * akz;
+    let ay = aky - r.sy * akz;
+    let bx = bkx - r.sx * bkz;
+    let by = bky - r.sy * bkz;
+    let cx = ckx - r.sx * ckz;
+    let cy = cky - r.sy * ckz;
+    let mut u = cx * by - cy * bx;
+    let mut v = ax * cy - ay * cx;
+    let mut w = bx * ay - by * ax;
+    let zero = s.splat(0.0);
+    let z = (u.eq(zero) | v.eq(zero) | w.eq(zero)) & active;
+    if z.any() {
+        let mut ua = u.to_array();
+        let mut va = v.to_array();
+        let mut wa = w.to_array();
+        let e = [ax.to_array(), ay.to_array(), bx.to_array(), by.to_array(), cx.to_array(), cy.to_array()];
+        edges_f64(z.bits(), &e, &mut ua, &mut va, &mut wa);
+        u = s.load(&ua);
+        v = s.load(&va);
+        w = s.load(&wa);
+    }
+    let neg = u.lt(zero) | v.lt(zero) | w.lt(zero);
+    let pos = u.gt(zero) | v.gt(zero) | w.gt(zero);
+    let inside = active.and_not(neg & pos);
+    if !inside.any() {
+        return None;
+    }
+    let det = u + v + w;
+    let az = r.sz * akz;
+    let bz = r.sz * bkz;
+    let cz = r.sz * ckz;
+    let t_scaled = u * az + v * bz + w * cz;
+    let inv_det = s.splat(1.0) / det;
+    let t = t_scaled * inv_det;
+    let ok = inside.and_not(det.eq(zero)) & t.ge(r.tmin) & t.le(tmax);
+    Some((ok, t, v * inv_det, w * inv_det))
+}
+
+/// The f64 recomputation of the edge functions that came out exactly zero
+/// (lanes in `bits`), as `triangle::intersect` does.
+#[cold]
+#[inline(never)]
+fn edges_f64(bits: u32, e: &[[f32; 16]; 6], u: &mut [f32; 16], v: &mut [f32; 16], w: &mut [f32; 16]) {
+    let f = |ax: f32, ay: f32, bx: f32, by: f32| (ax as f64 * by as f64 - ay as f64 * bx as f64) as f32;
+    for_bits(bits, |k| {
+        let (ax, ay, bx, by, cx, cy) = (e[0][k], e[1][k], e[2][k], e[3][k], e[4][k], e[5][k]);
+        if u[k] == 0.0 {
+            u[k] = f(cx, cy, bx, by);
+        }
+        if v[k] == 0.0 {
+            v[k] = f(ax, ay, cx, cy);
+        }
+        if w[k] == 0.0 {
+            w[k] = f(bx, by, ax, ay);
+        }
+    });
+}
+
+/// Closest hits of the lanes of group `g` set in `active` against leaf
+/// triangles `first..first + count` of `blas` (instance `inst`). Updates
+/// `hits` (t, u, v, ids, tcull); returns the lanes whose hit changed.
+#[inline(always)]
+pub fn leaf_closest<S: Simd>(
+    s: S,
+    r: &Soa,
+    g: usize,
+    active: u32,
+    accel: &Accel,
+    blas: &Blas,
+    inst: u32,
+    first: usize,
+    count: usize,
+    h: &mut Hits,
+) -> u32 {
+    let b = g * S::LANES;
+    let ray = GroupRay::load(s, r, b);
+    let act = s.mask(active);
+    let changed = match r.gperm[g] {
+        MIXED => {
+            let pb = &r.perm_bits[g];
+            let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
+            leaf_closest_with(s, &p, &ray, b, act, accel, blas, inst, first, count, h)
+        }
+        id => {
+            let (kx, ky, kz) = PERMS[id as usize];
+            leaf_closest_with(s, &Uniform(kx, ky, kz), &ray, b, act, accel, blas, inst, first, count, h)
+        }
+    };
+    h.count_tris(g, S::LANES, active, count as u32);
+    changed
+}
+
+#[inline(always)]
+fn leaf_closest_with<S: Simd, P: Pick<S>>(
+    s: S,
+    p: &P,
+    ray: &GroupRay<S::F>,
+    b: usize,
+    act: S::M,
+    accel: &Accel,
+    blas: &Blas,
+    inst: u32,
+    first: usize,
+    count: usize,
+    h: &mut Hits,
+) -> u32 {
+    let mut t = s.load(&h.t[b..]);
+    let mut u = s.load(&h.u[b..]);
+    let mut v = s.load(&h.v[b..]);
+    let mut changed = 0u32;
+    let alpha = !blas.alpha_index.is_empty();
+    for i in first..first + count {
+        let Some((ok, tt, uu, vv)) = woop(s, p, ray, &blas.triangles[i], t, act) else { continue };
+        if !ok.any() {
+            continue;
+        }
+        let prim = blas.primitive_ids[i];
+        let mut win = (ok & tt.lt(t)).bits();
+        let ties = (ok & tt.eq(t)).bits();
+        if ties != 0 {
+            let key = ((inst as u64) << 32) | prim as u64;
+            for_bits(ties, |k| {
+                let old = ((h.inst[b + k] as u64) << 32) | h.prim[b + k] as u64;
+                if key < old {
+                    win |= 1 << k;
+                }
+            });
+        }
+        if alpha && blas.alpha_index[i] != u32::MAX && win != 0 {
+            let (ua, va) = (uu.to_array(), vv.to_array());
+            for_bits(win, |k| {
+                if !alpha_passes(accel, blas, i, ua[k], va[k]) {
+                    win &= !(1 << k);
+                }
+            });
+        }
+        if win == 0 {
+            continue;
+        }
+        let m = s.mask(win);
+        t = S::F::select(m, tt, t);
+        u = S::F::select(m, uu, u);
+        v = S::F::select(m, vv, v);
+        for_bits(win, |k| {
+            h.inst[b + k] = inst;
+            h.prim[b + k] = prim;
+        });
+        changed |= win;
+    }
+    if changed != 0 {
+        t.store(&mut h.t[b..]);
+        u.store(&mut h.u[b..]);
+        v.store(&mut h.v[b..]);
+        let tc = t + t.abs() * s.splat(SLAB_PAD);
+        let old = s.load(&h.tcull[b..]);
+        S::F::select(s.mask(changed), tc, old).store(&mut h.tcull[b..]);
+    }
+    changed
+}
+
+/// Occlusion of the lanes of group `g` set in `active` by leaf triangles
+/// `first..first + count` of `blas`: the lanes found occluded.
+#[inline(always)]
+pub fn leaf_any<S: Simd>(
+    s: S,
+    r: &Soa,
+    g: usize,
+    active: u32,
+    accel: &Accel,
+    blas: &Blas,
+    first: usize,
+    count: usize,
+    h: &mut Hits,
+) -> u32 {
+    let b = g * S::LANES;
+    let ray = GroupRay::load(s, r, b);
+    let tmax = s.load(&r.tmax[b..]);
+    let found = match r.gperm[g] {
+        MIXED => {
+            let pb = &r.perm_bits[g];
+            let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
+            leaf_any_with(s, &p, &ray, tmax, active, accel, blas, first, count)
+        }
+        id => {
+            let (kx, ky, kz) = PERMS[id as usize];
+            leaf_any_with(s, &Uniform(kx, ky, kz), &ray, tmax, active, accel, blas, first, count)
+        }
+    };
+    h.count_tris(g, S::LANES, active, count as u32);
+    for_bits(found, |k| h.occluded[b + k] = true);
+    found
+}
+
+#[inline(always)]
+fn leaf_any_with<S: Simd, P: Pick<S>>(
+    s: S,
+    p: &P,
+    ray: &GroupRay<S::F>,
+    tmax: S::F,
+    mut active: u32,
+    accel: &Accel,
+    blas: &Blas,
+    first: usize,
+    count: usize,
+) -> u32 {
+    let mut found = 0u32;
+    let alpha = !blas.alpha_index.is_empty();
+    for i in first..first + count {
+        let Some((ok, _, uu, vv)) = woop(s, p, ray, &blas.triangles[i], tmax, s.mask(active)) else { continue };
+        let mut hit = ok.bits();
+        if hit == 0 {
+            continue;
+        }
+        if alpha && blas.alpha_index[i] != u32::MAX {
+            let (ua, va) = (uu.to_array(), vv.to_array());
+            for_bits(hit, |k| {
+                if !alpha_passes(accel, blas, i, ua[k], va[k]) {
+                    hit &= !(1 << k);
+                }
+            });
+        }
+        found |= hit;
+        active &= !hit;
+        if active == 0 {
+            break;
+        }
+    }
+    found
+}
+
+/// The child to visit first: the one nearer along the axis that separates
+/// the children's centres most, given the rays' overall direction.
+#[inline(always)]
+pub fn near_first(nodes: &[Node], left: u32, dir: Vec3) -> (u32, u32) {
+    let (l, r) = (&nodes[left as usize], &nodes[left as usize + 1]);
+    let c = Vec3::from(r.min) + Vec3::from(r.max) - Vec3::from(l.min) - Vec3::from(l.max);
+    let a = c.abs();
+    let axis = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
+    if (c[axis] >= 0.0) == (dir[axis] >= 0.0) {
+        (left, left + 1)
+    } else {
+        (left + 1, left)
+    }
+}

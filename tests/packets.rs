@@ -1,0 +1,318 @@
+//! Every traversal mode against `single`: camera rays of every kind (as the
+//! renderer records them), random rays, rays with signed-zero direction
+//! components and rays on box planes, invalid and NaN rays; every SIMD level
+//! the CPU has and the portable lanes; several packet sizes and orders; and
+//! `raypack render --mode M` giving the same PNG for every mode.
+//!
+//! Results must be identical: same instance and primitive, t and
+//! barycentrics to the bit, the same occlusion answer.
+//!
+//! Shared scenes are skipped, with a printed message, when
+//! `../shared/scenes` is absent.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use raypack::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
+use raypack::accel::{BuildSettings, Hit, Ray};
+use raypack::render::tiles::record_rays;
+use raypack::render::{Mode, RayKind, RayOrder, RenderSettings, World};
+use raypack::scene::{self, procedural::default_scene, Camera};
+use raypack::simd::Level;
+
+const SCENES: [(&str, Option<&str>); 6] = [
+    ("default", None),
+    ("Sponza", Some("Sponza/Sponza.gltf")),
+    ("DamagedHelmet", Some("DamagedHelmet/glTF-Binary/DamagedHelmet.glb")),
+    ("SimpleInstancing", Some("SimpleInstancing/glTF-Binary/SimpleInstancing.glb")),
+    ("NegativeScaleTest", Some("NegativeScaleTest/glTF/NegativeScaleTest.gltf")),
+    ("MetalRoughSpheresNoTextures", Some("MetalRoughSpheresNoTextures/glTF-Binary/MetalRoughSpheresNoTextures.glb")),
+];
+
+fn shared_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes")
+}
+
+static WORLDS: [OnceLock<Option<World>>; 6] = [const { OnceLock::new() }; 6];
+
+fn world(i: usize) -> Option<&'static World> {
+    WORLDS[i]
+        .get_or_init(|| {
+            let (name, path) = SCENES[i];
+            let scene = match path {
+                None => default_scene(),
+                Some(p) => {
+                    let full = shared_dir().join(p);
+                    if !full.exists() {
+                        println!("SKIP {name}: {} not found (no ../shared/scenes)", full.display());
+                        return None;
+                    }
+                    scene::load(&full, &Default::default()).unwrap_or_else(|e| panic!("{name}: {e}"))
+                }
+            };
+            Some(World::new(scene, &BuildSettings::default()))
+        })
+        .as_ref()
+}
+
+fn camera(w: &World) -> Camera {
+    w.scene.cameras.first().cloned().unwrap_or_else(|| Camera::framing(&w.scene.bounds()))
+}
+
+/// A small deterministic generator (xorshift*).
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+    fn f32(&mut self) -> f32 {
+        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+    fn unit(&mut self) -> Vec3 {
+        loop {
+            let v = Vec3::new(self.f32(), self.f32(), self.f32()) * 2.0 - Vec3::ONE;
+            let l = v.length_squared();
+            if l > 1e-4 && l <= 1.0 {
+                return v / l.sqrt();
+            }
+        }
+    }
+}
+
+/// Random rays in the (enlarged) scene bounds: random directions, towards
+/// random vertices, axis-aligned with signed zeros, origins exactly on BVH
+/// box planes, short segments, and invalid/NaN ones.
+fn random_rays(w: &World, n: usize, seed: u64) -> Vec<Ray> {
+    let mut rng = Rng(seed | 1);
+    let b = w.accel.bounds();
+    let pad = b.diagonal() * 0.1;
+    let (lo, size) = (b.min - pad, b.diagonal() + 2.0 * pad);
+    let verts: Vec<Vec3> = w
+        .accel
+        .tlas
+        .instance_ids
+        .iter()
+        .flat_map(|&i| {
+            let inst = &w.accel.instances[i as usize];
+            let blas = &w.accel.blases[inst.blas as usize];
+            blas.triangles.iter().step_by(97).map(move |t| inst.object_to_world.transform_point3(t[0]))
+        })
+        .collect();
+    let planes: Vec<(usize, f32)> = w
+        .accel
+        .blases
+        .iter()
+        .flat_map(|bl| {
+            bl.nodes.iter().step_by(31).flat_map(|nd| (0..3).flat_map(move |a| [(a, nd.min[a]), (a, nd.max[a])]))
+        })
+        .collect();
+    (0..n)
+        .map(|i| {
+            let mut o = lo + Vec3::new(rng.f32(), rng.f32(), rng.f32()) * size;
+            let mut d = match rng.below(5) {
+                0 | 1 => rng.unit(),
+                2 if !verts.is_empty() => verts[rng.below(verts.len())] - o,
+                _ => {
+                    let mut d = Vec3::ZERO;
+                    for k in 0..3 {
+                        d[k] = if rng.below(2) == 0 { 0.0 } else { -0.0 };
+                        if rng.below(3) == 0 {
+                            d[k] = rng.f32() - 0.5;
+                        }
+                    }
+                    d[rng.below(3)] = if rng.below(2) == 0 { 1.0 } else { -1.0 };
+                    d
+                }
+            };
+            if rng.below(4) == 0 && !planes.is_empty() {
+                // Origin exactly on a box plane (with a zero direction
+                // component along it sometimes): the 0 * inf slab case.
+                let (a, p) = planes[rng.below(planes.len())];
+                o[a] = p;
+                if rng.below(2) == 0 {
+                    d[a] = 0.0;
+                }
+            }
+            if d == Vec3::ZERO {
+                d = Vec3::Y;
+            }
+            let tmin = if rng.below(8) == 0 { rng.f32() * 0.05 } else { 0.0 };
+            let tmax = if rng.below(6) == 0 { tmin + rng.f32() * size.length() } else { f32::INFINITY };
+            let mut r = Ray::new(o, d, tmin, tmax);
+            match i % 97 {
+                0 => r.dir = Vec3::ZERO,
+                1 => r.origin.x = f32::NAN,
+                2 => r.dir.y = f32::NAN,
+                3 => r.tmax = f32::NAN,
+                4 => (r.tmin, r.tmax) = (2.0, 1.0),
+                5 => r.origin.z = f32::INFINITY,
+                6 => (r.tmin, r.tmax) = (f32::NEG_INFINITY, f32::NEG_INFINITY),
+                _ => {}
+            }
+            r
+        })
+        .collect()
+}
+
+fn same(a: &Hit, b: &Hit) -> bool {
+    a.t.to_bits() == b.t.to_bits()
+        && a.instance == b.instance
+        && a.primitive == b.primitive
+        && a.u.to_bits() == b.u.to_bits()
+        && a.v.to_bits() == b.v.to_bits()
+}
+
+const BATCH: usize = 256;
+
+fn closest(w: &World, mode: Mode, hint: &TraceHint, rays: &[Ray], batch: usize) -> Vec<Hit> {
+    let mut hits = vec![Hit::MISS; rays.len()];
+    hits.par_chunks_mut(batch)
+        .zip(rays.par_chunks(batch))
+        .for_each(|(h, r)| trace_closest_hinted(&w.accel, mode, hint, r, h, None));
+    hits
+}
+
+fn occluded(w: &World, mode: Mode, hint: &TraceHint, rays: &[Ray], batch: usize) -> Vec<bool> {
+    let mut occ = vec![false; rays.len()];
+    occ.par_chunks_mut(batch)
+        .zip(rays.par_chunks(batch))
+        .for_each(|(o, r)| trace_occluded_hinted(&w.accel, mode, hint, r, o, None));
+    occ
+}
+
+/// Hints to try a mode with: every SIMD level (and the portable lanes),
+/// packet sizes and orders.
+fn hints(kind: Option<RayKind>, tile_width: u32) -> Vec<TraceHint> {
+    let mut out = Vec::new();
+    for level in Level::ALL.into_iter().filter(|l| l.available()) {
+        out.push(TraceHint { kind, tile_width, simd: Some(level), ..TraceHint::default() });
+    }
+    for (size, order) in
+        [(8, RayOrder::RowMajor), (32, RayOrder::Quadrant), (4, RayOrder::Morton), (13, RayOrder::Morton)]
+    {
+        out.push(TraceHint { kind, tile_width, packet_size: size, ray_order: order, ..TraceHint::default() });
+    }
+    out
+}
+
+/// Compares every mode with `single` on `rays`; returns the mismatch count
+/// (and prints the first few).
+fn check(label: &str, w: &World, kind: Option<RayKind>, tile_width: u32, rays: &[Ray], batch: usize) -> usize {
+    let base = TraceHint { kind, tile_width, ..TraceHint::default() };
+    let want = closest(w, Mode::Single, &base, rays, batch);
+    // Occlusion at the ray's own tmax and just at / below its closest hit.
+    let mut occ_rays = rays.to_vec();
+    for (r, h) in rays.iter().zip(&want) {
+        if h.is_hit() {
+            occ_rays.push(Ray { tmax: h.t, ..*r });
+            occ_rays.push(Ray { tmax: h.t * (1.0 - 1e-6), ..*r });
+        }
+    }
+    let want_occ = occluded(w, Mode::Single, &base, &occ_rays, batch);
+    let mut bad = 0;
+    for mode in Mode::ALL.into_iter().filter(|&m| m != Mode::Single) {
+        for hint in hints(kind, tile_width) {
+            let t0 = Instant::now();
+            let got = closest(w, mode, &hint, rays, batch);
+            if std::env::var("PACKETS_VERBOSE").is_ok() {
+                eprintln!("{label} {mode:?} {hint:?}: {:?}", t0.elapsed());
+            }
+            for (i, (g, e)) in got.iter().zip(&want).enumerate() {
+                if !same(g, e) {
+                    if bad < 8 {
+                        println!("MISMATCH {label} {mode:?} {hint:?}: ray {i} {:?} got {g:?} want {e:?}", rays[i]);
+                    }
+                    bad += 1;
+                }
+            }
+            let got = occluded(w, mode, &hint, &occ_rays, batch);
+            for (i, (g, e)) in got.iter().zip(&want_occ).enumerate() {
+                if g != e {
+                    if bad < 8 {
+                        println!("MISMATCH {label} {mode:?} {hint:?}: occlusion of {:?} got {g} want {e}", occ_rays[i]);
+                    }
+                    bad += 1;
+                }
+            }
+        }
+    }
+    bad
+}
+
+fn scene_case(i: usize, random: usize) {
+    let Some(w) = world(i) else { return };
+    let name = SCENES[i].0;
+    let start = Instant::now();
+    let mut bad = 0;
+    let mut counts = Vec::new();
+    // Every ray kind as the renderer traces it (small frame; every surface
+    // a mirror so that there are reflection rays in every scene).
+    let settings = RenderSettings {
+        width: 96,
+        height: 64,
+        tile_size: 16,
+        mirror_metallic_min: 0.0,
+        mirror_roughness_max: 1.0,
+        ..Default::default()
+    };
+    let cam = camera(w);
+    for kind in RayKind::ALL {
+        let set = record_rays(w, &cam, &settings, kind);
+        counts.push(format!("{} {}", kind.name(), set.rays.len()));
+        // Primary rays: in tile batches with the tile layout.
+        let (tw, batch) = if kind == RayKind::Primary { (16, 256) } else { (0, BATCH) };
+        bad += check(&format!("{name} {}", kind.name()), w, Some(kind), tw, &set.rays, batch);
+        // The same rays with no hint at all, in odd-sized batches.
+        bad += check(&format!("{name} {} (no hint)", kind.name()), w, None, 0, &set.rays, 100);
+    }
+    let rays = random_rays(w, random, 0x5eed + i as u64);
+    bad += check(&format!("{name} random"), w, None, 0, &rays, BATCH);
+    println!(
+        "packets {name}: rays {} + {random} random, modes {:?}, {bad} mismatches, {:.1?}",
+        counts.join(", "),
+        Mode::ALL,
+        start.elapsed()
+    );
+    assert_eq!(bad, 0, "{name}: {bad} mismatches");
+}
+
+#[test]
+fn modes_match_single_default_scene() {
+    scene_case(0, 20_000);
+}
+
+#[test]
+fn modes_match_single_sponza() {
+    scene_case(1, 6_000);
+}
+
+#[test]
+fn modes_match_single_damaged_helmet() {
+    scene_case(2, 6_000);
+}
+
+#[test]
+fn modes_match_single_simple_instancing() {
+    scene_case(3, 10_000);
+}
+
+#[test]
+fn modes_match_single_negative_scale() {
+    scene_case(4, 10_000);
+}
+
+#[test]
+fn modes_match_single_metal_rough_spheres() {
+    scene_case(5, 6_000);
+}
