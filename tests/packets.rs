@@ -316,3 +316,56 @@ fn modes_match_single_negative_scale() {
 fn modes_match_single_metal_rough_spheres() {
     scene_case(5, 6_000);
 }
+
+/// `raypack render` with each mode (and one mix of modes per ray kind)
+/// writes the same PNG, byte for byte, as with `--mode single`.
+fn render_png_case(i: usize) {
+    let (name, path) = SCENES[i];
+    let scene_arg = match path {
+        None => None,
+        Some(p) => {
+            let full = shared_dir().join(p);
+            if !full.exists() {
+                println!("SKIP {name} PNG: {} not found (no ../shared/scenes)", full.display());
+                return;
+            }
+            Some(full.to_string_lossy().into_owned())
+        }
+    };
+    let dir = std::env::temp_dir().join(format!("raypack-packets-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let render = |label: &str, mode_args: &[&str]| -> Vec<u8> {
+        let out = dir.join(format!("{name}-{label}.png"));
+        let mut args: Vec<String> = vec!["render".into()];
+        args.extend(scene_arg.clone());
+        args.extend(["--width", "320", "--height", "180", "--out"].map(String::from));
+        args.push(out.to_string_lossy().into_owned());
+        args.extend(mode_args.iter().map(|s| s.to_string()));
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_raypack")).args(&args).output().expect("run raypack");
+        assert!(o.status.success(), "{name} {label}: {}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read(&out).unwrap()
+    };
+    let want = render("single", &["--mode", "single"]);
+    let mut cases: Vec<(String, Vec<&str>)> =
+        Mode::ALL.iter().skip(1).map(|m| (m.name().to_string(), vec!["--mode", m.name()])).collect();
+    cases.push((
+        "mixed".into(),
+        vec!["--primary-mode", "ranged", "--shadow-mode", "packet4", "--reflection-mode", "partition"],
+    ));
+    for (label, args) in &cases {
+        let got = render(label, args);
+        assert!(got == want, "{name}: `raypack render {}` differs from --mode single", args.join(" "));
+    }
+    println!("packets {name}: {} renders byte-identical to single ({} bytes)", cases.len(), want.len());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn render_png_identical_in_every_mode_default_scene() {
+    render_png_case(0);
+}
+
+#[test]
+fn render_png_identical_in_every_mode_sponza() {
+    render_png_case(1);
+}

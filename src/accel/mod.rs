@@ -96,20 +96,31 @@ impl Accel {
         }
     }
 
-    /// The TLAS walk's allowances for `ray`, which every traversal mode
-    /// applies so that it culls exactly what the brute force would never
+    /// The culling allowances for `ray`, which every traversal mode applies
+    /// at both levels so that it culls only what the brute force would never
     /// return: (growth of every TLAS box, see `tlas::grown`: the part of the
     /// instance transform error that scales with the ray origin, see
-    /// `tlas::transform_error`; slack added to every TLAS cull distance: the
-    /// t error of any triangle in the scene, see `triangle::t_error_bound`,
-    /// with object-space depths bounded by `depth_scale` times world ones).
+    /// `tlas::transform_error`; slack added to every cull distance and
+    /// taken off tmin in box tests: the t error of any triangle in the
+    /// scene).
+    ///
+    /// The t of `triangle::intersect` is a weighted mean of the vertex depths
+    /// `sz * (v - o)[kz]`, so its error is at most `T_ERROR` times the deepest
+    /// vertex (`far / max|d|` in world space, times `depth_scale` for an
+    /// instance's object space). Below the normal range relative bounds do
+    /// not hold: every operation there rounds to a multiple of 2^-149, so an
+    /// absolute `MIN_POSITIVE * (1 + far)` (2^23 times that per unit of
+    /// depth) is added; it is ~1e-35 for ordinary scenes.
     #[inline]
-    pub fn tlas_slack(&self, ray: &Ray) -> (f32, f32) {
+    pub fn cull_allowance(&self, ray: &Ray) -> (f32, f32) {
         let grow = self.tlas_margin * ray.origin.abs().max_element();
         let grow = if grow.is_nan() { f32::INFINITY } else { grow };
         let b = self.bounds();
         let far = (b.min - ray.origin).abs().max((b.max - ray.origin).abs()).max_element() + grow;
-        let slack = triangle::T_ERROR * self.tlas_depth_scale * far / ray.dir.abs().max_element();
+        let depth_scale = self.tlas_depth_scale.max(1.0);
+        let slack =
+            triangle::T_ERROR * depth_scale * far / ray.dir.abs().max_element() + f32::MIN_POSITIVE * (1.0 + far);
+        // NaN (0 * inf) or overflow: no culling at all rather than all of it.
         (grow, if slack.is_nan() { f32::INFINITY } else { slack })
     }
 

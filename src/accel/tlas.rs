@@ -26,7 +26,7 @@ pub struct AccelInstance {
     /// the world-space TLAS test never culls a hit found in object space.
     pub world_bounds: Aabb,
     /// Growth of TLAS boxes per unit of the ray origin's magnitude
-    /// (`Accel::tlas_slack`); 0 for the identity.
+    /// (`Accel::cull_allowance`); 0 for the identity.
     pub ray_margin: f32,
     /// `|M|inf * |M^-1|inf` (1 for the identity): bounds how much deeper an
     /// object-space vertex can be, in t, than its world-space distance.

@@ -140,24 +140,6 @@ pub fn is_degenerate(v0: Vec3, v1: Vec3, v2: Vec3) -> bool {
 /// floor); pbrt-v4's triangle test bounds the same error by ~6 gamma(3) z.
 pub const T_ERROR: f32 = 8.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
 
-/// How much smaller than a box's slab entry the t of a triangle inside
-/// box [lo, hi] may come out (`T_ERROR` times the box's deepest point along
-/// the shear axis). Traversal culls by `entry > cull + this`, so a
-/// triangle is culled only if it cannot win: every mode then returns the
-/// brute-force answer, whatever its traversal order.
-#[inline(always)]
-pub fn t_error_bound(ray: &RayPre, lo: Vec3, hi: Vec3) -> f32 {
-    let kz = ray.kz;
-    let z = (lo[kz] - ray.origin[kz]).abs().max((hi[kz] - ray.origin[kz]).abs()) * ray.sz.abs();
-    let e = T_ERROR * z;
-    // NaN (0 * inf) or overflow: no culling at all rather than all of it.
-    if e.is_nan() {
-        f32::INFINITY
-    } else {
-        e
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

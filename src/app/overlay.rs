@@ -14,7 +14,7 @@ use egui::{Color32, RichText, Ui};
 
 use crate::accel::AccelStats;
 use crate::config::{Action, KeyBindings, LightConfig, Upscale, ViewConfig};
-use crate::render::{DebugView, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
+use crate::render::{DebugView, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World};
 
 use super::loader::LoadStatus;
 
@@ -367,6 +367,15 @@ fn traversal(ui: &mut Ui, controls: &mut Controls, facts: &Facts<'_>) {
         controls.view.threads = threads;
     }
     ui.add(egui::Slider::new(&mut controls.render.tile_size, 4..=128).text("tile size"));
+    ui.add(egui::Slider::new(&mut controls.render.packet_size, 4..=32).text("ranged packet side"));
+    egui::ComboBox::from_label("ray order in a packet").selected_text(controls.render.ray_order.name()).show_ui(
+        ui,
+        |ui| {
+            for o in RayOrder::ALL {
+                ui.selectable_value(&mut controls.render.ray_order, o, o.name());
+            }
+        },
+    );
 }
 
 fn rendering(ui: &mut Ui, controls: &mut Controls, facts: &Facts<'_>) {
@@ -528,6 +537,8 @@ pub fn describe_changes(old: &Controls, new: &Controls) -> Vec<String> {
     flag("refractions", r0.refractions.to_string(), r1.refractions.to_string());
     flag("max depth", r0.max_depth.to_string(), r1.max_depth.to_string());
     flag("tile size", r0.tile_size.to_string(), r1.tile_size.to_string());
+    flag("packet size", r0.packet_size.to_string(), r1.packet_size.to_string());
+    flag("ray order", r0.ray_order.name().into(), r1.ray_order.name().into());
     flag("threads", v0.threads.to_string(), v1.threads.to_string());
     flag("AA accumulation", v0.accumulate.to_string(), v1.accumulate.to_string());
     flag("auto scale", v0.auto_scale.to_string(), v1.auto_scale.to_string());

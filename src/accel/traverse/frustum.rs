@@ -180,8 +180,8 @@ impl Frustum {
             kmin = kmin.min(S::F::select(m, sk, inf));
             mag = mag.max(S::F::select(m, o[0].abs().max(o[1].abs()).max(o[2].abs()), zero));
             // How far before its origin (in l) a lane's boxes are tested:
-            // box tests lower tmin by the cull slack (`Soa::tmin_b`).
-            back = back.max(S::F::select(m, s.load(&r.bslack[b..]) * dk, zero));
+            // box tests lower tmin by the cull slack (`Soa::tmin_box`).
+            back = back.max(S::F::select(m, s.load(&r.slack[b..]) * dk, zero));
             sk.store(&mut self.l_origin[b..]);
             dk.store(&mut self.adk[b..]);
         }
@@ -344,10 +344,10 @@ impl Frustum {
     }
 
     /// Whether every ray of the packet misses `node`'s box grown by `grow`
-    /// on every side (the TLAS allowance, see `Accel::tlas_slack`).
+    /// on every side (the TLAS allowance, see `Accel::cull_allowance`).
     #[inline]
     pub fn culls(&self, node: &Node, grow: f32) -> bool {
-        if self.method == Method::Off || std::env::var_os("ZZ_NOFRUSTUM").is_some() {
+        if self.method == Method::Off {
             return false;
         }
         let (k, u, v) = (self.k, self.u, self.v);

@@ -29,8 +29,6 @@ pub const MAX_LANES: usize = 16;
 
 /// `(kx, ky, kz)` of the watertight test per permutation id `kz * 2 + swapped`.
 pub const PERMS: [(usize, usize, usize); 6] = [(1, 2, 0), (2, 1, 0), (2, 0, 1), (0, 2, 1), (0, 1, 2), (1, 0, 2)];
-/// Relative widening of the per-ray BLAS slack (see `Soa::bslack`).
-pub const BSLACK_WIDEN: f32 = 1e-5;
 /// `Soa::gperm` of a group whose lanes do not share one permutation.
 pub const MIXED: u8 = u8::MAX;
 
@@ -53,10 +51,8 @@ pub struct Soa {
     pub tmin: Vec<f32>,
     /// Per lane: the tmin of box tests, lowered by the cull slack as
     /// `single` does (a triangle whose true hit lies just before tmin may
-    /// still come out inside the interval): TLAS (`tslack`) and BLAS
-    /// (`bslack`) levels.
-    pub tmin_t: Vec<f32>,
-    pub tmin_b: Vec<f32>,
+    /// still come out inside the interval).
+    pub tmin_box: Vec<f32>,
     pub tmax: Vec<f32>,
     /// Origin components in the watertight test's (kx, ky, kz) order.
     pub okx: Vec<f32>,
@@ -77,13 +73,10 @@ pub struct Soa {
     pub robust: Vec<u32>,
     /// Some lane does.
     pub any_robust: bool,
-    /// Per lane: the TLAS box growth and cull slack (`Accel::tlas_slack`).
+    /// Per lane: the TLAS box growth and the cull slack of both levels
+    /// (`Accel::cull_allowance`).
     pub grow: Vec<f32>,
-    pub tslack: Vec<f32>,
-    /// Per lane: a BLAS cull slack at least `triangle::t_error_bound` of
-    /// every BLAS root box (the TLAS slack bounds the t error of any triangle
-    /// in the scene; widened by 1e-5 against its own rounding).
-    pub bslack: Vec<f32>,
+    pub slack: Vec<f32>,
     /// Largest `grow` of the lanes.
     pub grow_max: f32,
     /// Sum of the directions of the lanes filled (child ordering, frustum axis).
@@ -107,8 +100,7 @@ impl Soa {
             &mut self.iy,
             &mut self.iz,
             &mut self.tmin,
-            &mut self.tmin_t,
-            &mut self.tmin_b,
+            &mut self.tmin_box,
             &mut self.tmax,
             &mut self.okx,
             &mut self.oky,
@@ -117,8 +109,7 @@ impl Soa {
             &mut self.sy,
             &mut self.sz,
             &mut self.grow,
-            &mut self.tslack,
-            &mut self.bslack,
+            &mut self.slack,
             &mut self.kzf,
         ] {
             v.clear();
@@ -185,15 +176,13 @@ impl Soa {
                 sum += d;
                 hits.t[i] = ray.tmax;
                 hits.tcull[i] = pad_up(ray.tmax);
-                let (grow, slack) = accel.tlas_slack(ray);
+                let (grow, slack) = accel.cull_allowance(ray);
                 if tlas {
                     self.grow[i] = grow;
-                    self.tslack[i] = slack;
-                    self.tmin_t[i] = ray.tmin - slack;
                     self.grow_max = self.grow_max.max(grow);
                 }
-                self.bslack[i] = slack * (1.0 + BSLACK_WIDEN);
-                self.tmin_b[i] = ray.tmin - self.bslack[i];
+                self.slack[i] = slack;
+                self.tmin_box[i] = ray.tmin - slack;
             }
             alive[g] = bits;
             let o = [s.load(&f[0]), s.load(&f[1]), s.load(&f[2])];
@@ -226,8 +215,8 @@ impl Soa {
             }
             let (tmin, tmax) = (s.load(&world.tmin[b..]), s.load(&world.tmax[b..]));
             precompute(s, self, g, o, d, tmin, tmax, act[g]);
-            s.load(&world.bslack[b..]).store(&mut self.bslack[b..]);
-            s.load(&world.tmin_b[b..]).store(&mut self.tmin_b[b..]);
+            s.load(&world.slack[b..]).store(&mut self.slack[b..]);
+            s.load(&world.tmin_box[b..]).store(&mut self.tmin_box[b..]);
         }
         // The sum of the transformed directions (the map is linear).
         self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
@@ -247,10 +236,8 @@ impl Soa {
             let mut idx = [lanes[b]; MAX_LANES];
             idx[..cnt].copy_from_slice(&lanes[b..b + cnt]);
             let w = world;
-            let [ox, oy, oz, dx, dy, dz, tmin, tmax, bslack, tmin_b] = s.gather_many(
-                [&w.ox, &w.oy, &w.oz, &w.dx, &w.dy, &w.dz, &w.tmin, &w.tmax, &w.bslack, &w.tmin_b],
-                &idx,
-            );
+            let [ox, oy, oz, dx, dy, dz, tmin, tmax, slack, tmin_box] = s
+                .gather_many([&w.ox, &w.oy, &w.oz, &w.dx, &w.dy, &w.dz, &w.tmin, &w.tmax, &w.slack, &w.tmin_box], &idx);
             let mut o = [ox, oy, oz];
             let mut d = [dx, dy, dz];
             if !inst.identity {
@@ -261,8 +248,8 @@ impl Soa {
             }
             let act = if cnt >= 32 { u32::MAX } else { (1u32 << cnt) - 1 };
             precompute(s, self, g, o, d, tmin, tmax, act);
-            bslack.store(&mut self.bslack[b..]);
-            tmin_b.store(&mut self.tmin_b[b..]);
+            slack.store(&mut self.slack[b..]);
+            tmin_box.store(&mut self.tmin_box[b..]);
         }
         self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
     }
@@ -456,8 +443,8 @@ pub fn for_bits(mut bits: u32, mut f: impl FnMut(usize)) {
 /// distances. Per lane exactly [`super::slab`].
 ///
 /// With `grow`, the box is first grown by a per-lane amount on every side,
-/// as `tlas::grown` does (the TLAS allowance of `Accel::tlas_slack`).
-/// `tmin` is the per-lane array of box-test tmin (`Soa::tmin_t`/`tmin_b`).
+/// as `tlas::grown` does (the TLAS allowance of `Accel::cull_allowance`).
+/// `tmin` is the per-lane array of box-test tmin (`Soa::tmin_box`).
 ///
 /// `depth`: a BLAS box, tested as [`super::slab_depth`] (distance culling by
 /// the entry along each lane's shear axis kz); else as [`super::slab`].

@@ -162,13 +162,9 @@ impl Packets<'_> {
     #[inline(always)]
     fn test<S: Simd>(&self, s: S, r: &Soa, g: usize, node: &crate::accel::Node, mask: u32, tlas: bool) -> (u32, S::F) {
         let b = g * S::LANES;
-        let (slack, tmin, grow) = if tlas {
-            (&self.world.tslack, &self.world.tmin_t, Some(s.load(&self.world.grow[b..])))
-        } else {
-            (&self.world.bslack, &r.tmin_b, None)
-        };
-        let tcull = s.load(&self.hits.tcull[b..]) + s.load(&slack[b..]);
-        let (m, tn) = slab_group(s, r, g, node, tmin, tcull, grow, !tlas);
+        let grow = if tlas { Some(s.load(&self.world.grow[b..])) } else { None };
+        let tcull = s.load(&self.hits.tcull[b..]) + s.load(&self.world.slack[b..]);
+        let (m, tn) = slab_group(s, r, g, node, &r.tmin_box, tcull, grow, !tlas);
         let bits = m.bits() & mask;
         // NaN, not +inf, for lanes that did not enter: `still` must never
         // pass them (a lane with no hit yet has a cull distance of +inf).
@@ -178,10 +174,9 @@ impl Packets<'_> {
     /// The lanes of `entry` whose entry distance is within their current
     /// cull distance (`single`'s check when it pops a node).
     #[inline(always)]
-    fn still<S: Simd>(&self, s: S, g: usize, entry: S::F, tlas: bool) -> u32 {
+    fn still<S: Simd>(&self, s: S, g: usize, entry: S::F) -> u32 {
         let b = g * S::LANES;
-        let slack = if tlas { &self.world.tslack } else { &self.world.bslack };
-        let tcull = s.load(&self.hits.tcull[b..]) + s.load(&slack[b..]);
+        let tcull = s.load(&self.hits.tcull[b..]) + s.load(&self.world.slack[b..]);
         entry.le(tcull).bits() & self.alive[g]
     }
 
@@ -219,7 +214,7 @@ impl Packets<'_> {
         }
         let mut node = 0u32;
         loop {
-            let act = self.still(s, g, entry, true);
+            let act = self.still(s, g, entry);
             if act != 0 {
                 let n = &nodes[node as usize];
                 self.hits.count_nodes(g, S::LANES, act);
@@ -271,7 +266,7 @@ impl Packets<'_> {
         }
         let mut node = 0u32;
         loop {
-            let a = self.still(s, g, entry, false) & act;
+            let a = self.still(s, g, entry) & act;
             if a != 0 {
                 let n = &nodes[node as usize];
                 self.hits.count_nodes(g, S::LANES, a);

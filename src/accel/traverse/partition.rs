@@ -154,7 +154,7 @@ struct Walk<'a> {
 
 /// Partitions `idx[..cnt]` so the rays entering `node` come first (a
 /// stable partition: rays that miss go through `spill`); returns how many
-/// do. `tlas`: cull with the TLAS slack and grown boxes. `alive`: rays that
+/// do. `tlas`: a TLAS node (boxes grown per ray). `alive`: rays that
 /// retired (occlusion) are dropped as if they missed.
 #[inline(always)]
 fn partition<S: Simd>(
@@ -169,7 +169,6 @@ fn partition<S: Simd>(
     node: &Node,
 ) -> usize {
     let l = S::LANES;
-    let (slack, tmin) = if tlas { (&r.tslack, &r.tmin_t) } else { (&r.bslack, &r.tmin_b) };
     if spill.len() < cnt {
         spill.resize(cnt, 0);
     }
@@ -179,10 +178,10 @@ fn partition<S: Simd>(
         let n = l.min(cnt - i);
         let mut chunk = [idx[i]; MAX_LANES];
         chunk[..n].copy_from_slice(&idx[i..i + n]);
-        let [tc, sl, gr] = s.gather_many([&hits.tcull, slack, &r.grow], &chunk);
+        let [tc, sl, gr] = s.gather_many([&hits.tcull, &r.slack, &r.grow], &chunk);
         let tcull = tc + sl;
         let grow = if tlas { Some(gr) } else { None };
-        let (m, _) = slab_gather(s, r, &chunk, node, tmin, tcull, grow, !tlas);
+        let (m, _) = slab_gather(s, r, &chunk, node, &r.tmin_box, tcull, grow, !tlas);
         let mut bits = m.bits();
         if let Some(alive) = alive {
             for (k, &lane) in chunk[..n].iter().enumerate() {

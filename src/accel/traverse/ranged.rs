@@ -169,15 +169,13 @@ struct Tracer<'a> {
     remaining: u32,
 }
 
-/// What a level of the walk adds to the lanes' cull distances: a slack per
-/// lane and (TLAS) a growth of every box per lane.
+/// How a level of the walk tests boxes (both levels add the lanes' cull
+/// slack, `Soa::slack`, and test boxes from `Soa::tmin_box`).
 #[derive(Clone, Copy)]
 struct Cull<'a> {
-    slack: &'a [f32],
-    /// Box-test tmin per lane.
-    tmin: &'a [f32],
     /// BLAS boxes: distance culling by the kz entry (`slab_depth`).
     depth: bool,
+    /// TLAS boxes: grown per lane (`Soa::grow`).
     grow: Option<&'a [f32]>,
     grow_max: f32,
 }
@@ -199,12 +197,11 @@ fn test<S: Simd>(s: S, r: &Soa, hits: &Hits, c: Cull, act: &[u32], node: &Node, 
         return 0;
     }
     let b = g * S::LANES;
-    let tcull = s.load(&hits.tcull[b..]) + s.load(&c.slack[b..]);
-    let grow = match c.grow {
-        Some(gr) => Some(s.load(&gr[b..])),
-        None => None,
-    };
-    let (m, _) = slab_group(s, r, g, node, c.tmin, tcull, grow, c.depth);
+    let tcull = s.load(&hits.tcull[b..]) + s.load(&r.slack[b..]);
+    // Not `Option::map`: a closure would not inherit the target features.
+    #[allow(clippy::manual_map)]
+    let grow = if let Some(gr) = c.grow { Some(s.load(&gr[b..])) } else { None };
+    let (m, _) = slab_group(s, r, g, node, &r.tmin_box, tcull, grow, c.depth);
     m.bits() & a
 }
 
@@ -229,8 +226,7 @@ fn first_active<S: Simd>(
     }
     if fr.dirty {
         // Over every lane the frustum bounds (it is shared by the walks of
-        // all instances, whose active lanes differ), with the BLAS slack
-        // (the larger one) so the limit suits both levels.
+        // all instances, whose active lanes differ), with the cull slack.
         fr.update_far(s, far_set.alive, 0, far_set.last, hits, far_set.slack);
     }
     if fr.culls(node, c.grow_max) {
@@ -284,8 +280,7 @@ impl Tracer<'_> {
             return;
         }
         let world = self.world;
-        let cull =
-            Cull { slack: &world.tslack, tmin: &world.tmin_t, depth: false, grow: Some(&world.grow), grow_max: world.grow_max };
+        let cull = Cull { depth: false, grow: Some(&world.grow), grow_max: world.grow_max };
         let mut stack = [(0u32, 0u16, 0u16); MAX_DEPTH + 1];
         stack[0] = (0, 0, last as u16);
         let mut sp = 1;
@@ -294,7 +289,7 @@ impl Tracer<'_> {
             let (ni, fg, lg) = stack[sp];
             let (fg, lg) = (fg as usize, lg as usize);
             let node = &nodes[ni as usize];
-            let far = FarSet { alive: self.alive, last, slack: &world.bslack };
+            let far = FarSet { alive: self.alive, last, slack: &world.slack };
             let Some((fg, m)) = first_active(s, world, self.hits, cull, self.alive, fw, far, node, fg, lg) else {
                 continue;
             };
@@ -366,7 +361,7 @@ impl Tracer<'_> {
             self.object
         };
         let fr: &mut Frustum = if identity { fw } else { self.fo };
-        let cull = Cull { slack: &world.bslack, tmin: &r.tmin_b, depth: true, grow: None, grow_max: 0.0 };
+        let cull = Cull { depth: true, grow: None, grow_max: 0.0 };
         let mut stack = [(0u32, 0u16, 0u16); MAX_DEPTH + 1];
         stack[0] = (0, g0 as u16, g1 as u16);
         let mut sp = 1;
@@ -375,7 +370,7 @@ impl Tracer<'_> {
             let (ni, fg, lg) = stack[sp];
             let (fg, lg) = (fg as usize, lg as usize);
             let node = &nodes[ni as usize];
-            let far = FarSet { alive: self.alive, last: world.groups() - 1, slack: &world.bslack };
+            let far = FarSet { alive: self.alive, last: world.groups() - 1, slack: &world.slack };
             let Some((fg, m)) = first_active(s, r, self.hits, cull, self.act, fr, far, node, fg, lg) else {
                 continue;
             };

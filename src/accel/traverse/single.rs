@@ -1,7 +1,7 @@
 //! Single-ray traversal: stack based, nearer child first, TLAS then BLAS.
 
 use super::super::build::MAX_DEPTH;
-use super::super::triangle::{intersect, t_error_bound, RayPre};
+use super::super::triangle::{intersect, RayPre};
 use super::{alpha_passes, pad_up, slab, slab_depth};
 use crate::accel::tlas::grown;
 use crate::accel::{Accel, Blas, Hit, Node, Ray, RayCost};
@@ -13,9 +13,9 @@ pub fn closest(accel: &Accel, ray: &Ray) -> (Hit, RayCost) {
         return (Hit::MISS, cost);
     }
     let mut hit = Hit { t: ray.tmax, ..Hit::MISS };
-    for_instances(accel, ray, &mut cost, |inst, object_ray, cost| {
+    for_instances(accel, ray, &mut cost, |inst, object_ray, slack, cost| {
         let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
-        blas_closest(accel, blas, inst, &RayPre::new(object_ray), &mut hit, cost);
+        blas_closest(accel, blas, inst, &RayPre::new(object_ray), slack, &mut hit, cost);
         pad_up(hit.t)
     });
     (if hit.is_hit() { hit } else { Hit::MISS }, cost)
@@ -28,9 +28,9 @@ pub fn occluded(accel: &Accel, ray: &Ray) -> (bool, RayCost) {
         return (false, cost);
     }
     let mut found = false;
-    for_instances(accel, ray, &mut cost, |inst, object_ray, cost| {
+    for_instances(accel, ray, &mut cost, |inst, object_ray, slack, cost| {
         let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
-        found = blas_any(accel, blas, &RayPre::new(object_ray), cost);
+        found = blas_any(accel, blas, &RayPre::new(object_ray), slack, cost);
         // A negative cull distance ends the TLAS walk.
         if found {
             f32::NEG_INFINITY
@@ -72,26 +72,32 @@ pub fn occluded_batch(accel: &Accel, rays: &[Ray], occluded: &mut [bool], costs:
 }
 
 /// Walks the TLAS (or goes straight to a lone identity instance) and calls
-/// `visit(instance, object_space_ray, cost)` for every instance whose
-/// bounds the ray enters; `visit` returns the new cull distance.
+/// `visit(instance, object_space_ray, slack, cost)` for every instance whose
+/// bounds the ray enters; `visit` returns the new cull distance. `slack` is
+/// the ray's cull allowance (`Accel::cull_allowance`), used at both levels.
 #[inline(always)]
-fn for_instances(accel: &Accel, ray: &Ray, cost: &mut RayCost, mut visit: impl FnMut(u32, &Ray, &mut RayCost) -> f32) {
+fn for_instances(
+    accel: &Accel,
+    ray: &Ray,
+    cost: &mut RayCost,
+    mut visit: impl FnMut(u32, &Ray, f32, &mut RayCost) -> f32,
+) {
+    // TLAS boxes are world space, instances are hit in object space through
+    // a rounded transform: grow the boxes by what that rounding can move
+    // the ray, and cull only beyond the t error of any triangle behind them,
+    // or a winning hit could be culled.
+    let (grow, slack) = accel.cull_allowance(ray);
     if let Some(inst) = accel.lone_instance {
-        visit(inst, ray, cost);
+        visit(inst, ray, slack, cost);
         return;
     }
     let nodes = &accel.tlas.nodes;
     if nodes.is_empty() {
         return;
     }
-    let pre = RayPre::new(ray);
-    // TLAS boxes are world space, instances are hit in object space through
-    // a rounded transform: grow the boxes by what that rounding can move
-    // the ray, and cull only beyond the t error of any triangle behind them
-    // (`Accel::tlas_slack`), or a winning hit could be culled.
-    let (grow, slack) = accel.tlas_slack(ray);
     // The same slack below tmin: a triangle whose true hit lies just before
     // tmin may still come out inside [tmin, tmax] (found by fuzz/traverse).
+    let pre = RayPre::new(ray);
     let pre = RayPre { tmin: pre.tmin - slack, ..pre };
     let slab = |pre: &RayPre, n: &Node, tcull: f32| {
         if grow > 0.0 {
@@ -115,7 +121,7 @@ fn for_instances(accel: &Accel, ray: &Ray, cost: &mut RayCost, mut visit: impl F
             if n.is_leaf() {
                 for &inst in &accel.tlas.instance_ids[n.left_first as usize..(n.left_first + n.count) as usize] {
                     let object_ray = accel.instances[inst as usize].to_object(ray);
-                    tcull = visit(inst, &object_ray, cost);
+                    tcull = visit(inst, &object_ray, slack, cost);
                     if tcull == f32::NEG_INFINITY {
                         return;
                     }
@@ -151,7 +157,7 @@ fn for_instances(accel: &Accel, ray: &Ray, cost: &mut RayCost, mut visit: impl F
 
 /// Closest hit in one BLAS, updating `hit` (t is the cull distance).
 #[inline(always)]
-fn blas_closest(accel: &Accel, blas: &Blas, inst: u32, ray: &RayPre, hit: &mut Hit, cost: &mut RayCost) {
+fn blas_closest(accel: &Accel, blas: &Blas, inst: u32, ray: &RayPre, slack: f32, hit: &mut Hit, cost: &mut RayCost) {
     let nodes = &blas.nodes;
     if nodes.is_empty() {
         return;
@@ -160,9 +166,7 @@ fn blas_closest(accel: &Accel, blas: &Blas, inst: u32, ray: &RayPre, hit: &mut H
     let mut sp = 0;
     let mut node = 0u32;
     // Cull only boxes whose triangles cannot reach hit.t even with their
-    // rounding error (`triangle::t_error_bound`), as the brute force would.
-    let slack = t_error_bound(ray, nodes[0].min.into(), nodes[0].max.into());
-    // Boxes are tested with tmin lowered by the same slack: a triangle whose
+    // rounding error (`slack`), as the brute force would. Boxes are tested with tmin lowered by the same slack: a triangle whose
     // true hit lies just before tmin can come out inside the interval.
     let boxes = RayPre { tmin: ray.tmin - slack, ..*ray };
     let mut tnode = slab_depth(&boxes, &nodes[0], pad_up(hit.t) + slack);
@@ -216,13 +220,12 @@ fn blas_closest(accel: &Accel, blas: &Blas, inst: u32, ray: &RayPre, hit: &mut H
 
 /// Any hit in one BLAS within the ray's interval.
 #[inline(always)]
-fn blas_any(accel: &Accel, blas: &Blas, ray: &RayPre, cost: &mut RayCost) -> bool {
+fn blas_any(accel: &Accel, blas: &Blas, ray: &RayPre, slack: f32, cost: &mut RayCost) -> bool {
     let nodes = &blas.nodes;
     if nodes.is_empty() {
         return false;
     }
     let tmax = ray.tmax;
-    let slack = t_error_bound(ray, nodes[0].min.into(), nodes[0].max.into());
     let tcull = pad_up(tmax) + slack;
     // tmin lowered by the slack too, as in `blas_closest`.
     let boxes = RayPre { tmin: ray.tmin - slack, ..*ray };
