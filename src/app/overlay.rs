@@ -624,13 +624,12 @@ mod tests {
         let old = controls();
         let mut new = old.clone();
         assert!(describe_changes(&old, &new).is_empty());
-        new.render.modes.set(RayKind::Shadow, Mode::ALL[Mode::ALL.len() - 1]);
+        let other = Mode::ALL.into_iter().find(|&m| m != old.render.modes.get(RayKind::Shadow)).unwrap();
+        new.render.modes.set(RayKind::Shadow, other);
         new.render.debug_view = DebugView::Normals;
         new.view.accumulate = !old.view.accumulate;
         let d = describe_changes(&old, &new);
-        if Mode::ALL.len() > 1 {
-            assert!(d.iter().any(|l| l.starts_with("shadow mode -> ")), "{d:?}");
-        }
+        assert!(d.contains(&format!("shadow mode -> {}", other.name())), "{d:?}");
         assert!(d.contains(&"debug view -> normals".to_string()), "{d:?}");
         assert!(d.contains(&format!("AA accumulation -> {}", new.view.accumulate)), "{d:?}");
         // Exposure changes only the present pass and are not logged.

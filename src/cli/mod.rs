@@ -177,7 +177,7 @@ pub struct RenderOpts {
     /// Tile size in pixels.
     #[arg(long, default_value_t = RenderSettings::default().tile_size)]
     pub tile_size: u32,
-    /// Traversal mode for every ray kind.
+    /// Traversal mode for every ray kind (default: auto).
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     #[arg(long, value_enum)]
@@ -211,7 +211,7 @@ impl RenderOpts {
         if self.tile_size == 0 {
             bail!("--tile-size must be at least 1");
         }
-        let mut modes = Modes::all(self.mode.unwrap_or(Mode::Single));
+        let mut modes = self.mode.map_or_else(Modes::default, Modes::all);
         modes.primary = self.primary_mode.unwrap_or(modes.primary);
         modes.shadow = self.shadow_mode.unwrap_or(modes.shadow);
         modes.secondary = self.reflection_mode.unwrap_or(modes.secondary);

@@ -117,9 +117,10 @@ impl Modes {
     }
 }
 
+/// `auto` for every kind: the fastest measured mode (BENCHMARKS.md).
 impl Default for Modes {
     fn default() -> Self {
-        Modes::all(Mode::Single)
+        Modes::all(Mode::Auto)
     }
 }
 
