@@ -188,16 +188,18 @@ impl TraceHint {
 ///
 /// - primary and shadow rays (coherent: a common origin, or segments to a
 ///   common light): `ranged`, with the hint's packet settings;
-/// - reflection/refraction rays (divergent): `packet4` with the widest SIMD
-///   level (4x4 = 16-ray packets with AVX-512, 8 with AVX2), which beats
-///   both `partition` and `single` there;
+/// - reflection/refraction rays: `ranged` when their directions lie in a
+///   narrow cone (a batch off a flat mirror is nearly as coherent as
+///   primary rays), else `packet4` with the widest SIMD level (4x4 =
+///   16-ray packets with AVX-512, 8 with AVX2), which beats `ranged`,
+///   `partition` and `single` on divergent rays;
 /// - rays of unknown kind: a cheap coherence measure decides, a shared
 ///   origin (compared bit by bit on up to 16 rays spread over the batch)
 ///   or all-finite segment ends meaning coherent.
 pub fn auto_mode(hint: &TraceHint, rays: &[Ray]) -> (Mode, TraceHint) {
     let coherent = match hint.kind {
         Some(RayKind::Primary | RayKind::Shadow) => true,
-        Some(RayKind::Secondary) => false,
+        Some(RayKind::Secondary) => narrow_cone(rays),
         None => looks_coherent(rays),
     };
     if coherent {
@@ -205,6 +207,19 @@ pub fn auto_mode(hint: &TraceHint, rays: &[Ray]) -> (Mode, TraceHint) {
     } else {
         (Mode::Packet4, TraceHint { simd: Some(hint.level()), ..*hint })
     }
+}
+
+/// Cosine of the half-angle of the direction cone within which `auto`
+/// traces reflection rays as one ranged packet (about 14 degrees; 0.9 and
+/// 0.97 were measured, see BENCHMARKS.md).
+const MIN_CONE_COS: f32 = 0.97;
+
+/// Every valid ray's direction lies within `MIN_CONE_COS` of the rays' mean
+/// direction (reflections off a flat or gently curved mirror).
+fn narrow_cone(rays: &[Ray]) -> bool {
+    let dirs = || rays.iter().filter(|r| r.is_valid()).map(|r| r.dir.normalize_or_zero());
+    let mean = dirs().sum::<Vec3>().normalize_or_zero();
+    mean != Vec3::ZERO && dirs().all(|d| d.dot(mean) >= MIN_CONE_COS)
 }
 
 /// A shared origin, or every ray a finite segment (shadow rays), judged
@@ -275,5 +290,52 @@ pub fn trace_occluded_hinted(
             let (mode, hint) = auto_mode(hint, rays);
             trace_occluded_hinted(accel, mode, &hint, rays, occluded, costs)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hint(kind: Option<RayKind>) -> TraceHint {
+        TraceHint { kind, ..TraceHint::default() }
+    }
+
+    /// Rays from a row of origins, directions fanned over `spread_deg`.
+    fn fan(spread_deg: f32, tmax: f32) -> Vec<Ray> {
+        (0..64)
+            .map(|i| {
+                let a = (i as f32 / 63.0 - 0.5) * spread_deg.to_radians();
+                Ray::new(Vec3::new(i as f32, 0.0, 0.0), Vec3::new(a.sin(), 0.0, a.cos()), 0.0, tmax)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn auto_follows_the_documented_rule() {
+        let rays = fan(90.0, f32::INFINITY);
+        for kind in [RayKind::Primary, RayKind::Shadow] {
+            assert_eq!(auto_mode(&hint(Some(kind)), &rays).0, Mode::Ranged, "{kind:?}");
+        }
+        let secondary = hint(Some(RayKind::Secondary));
+        // 20 degrees wide: within 10 degrees of the mean (cos 0.985).
+        assert_eq!(auto_mode(&secondary, &fan(20.0, f32::INFINITY)).0, Mode::Ranged);
+        // 40 degrees wide: the outer rays are 20 degrees off (cos 0.94).
+        let (mode, h) = auto_mode(&secondary, &fan(40.0, f32::INFINITY));
+        assert_eq!((mode, h.simd), (Mode::Packet4, Some(Level::best())));
+        // Invalid rays do not count; no valid ray at all is not coherent.
+        let mut rays = fan(20.0, f32::INFINITY);
+        rays[3].dir = Vec3::new(-1.0, 0.0, 0.0);
+        rays[3].tmax = f32::NAN;
+        assert!(!rays[3].is_valid());
+        assert_eq!(auto_mode(&secondary, &rays).0, Mode::Ranged);
+        rays.iter_mut().for_each(|r| r.tmax = f32::NAN);
+        assert_eq!(auto_mode(&secondary, &rays).0, Mode::Packet4);
+        // Unknown kind: shared origin or finite segments are coherent.
+        assert_eq!(auto_mode(&hint(None), &fan(90.0, f32::INFINITY)).0, Mode::Packet4);
+        assert_eq!(auto_mode(&hint(None), &fan(90.0, 10.0)).0, Mode::Ranged);
+        let shared: Vec<Ray> =
+            fan(90.0, f32::INFINITY).into_iter().map(|r| Ray::new(Vec3::ONE, r.dir, 0.0, r.tmax)).collect();
+        assert_eq!(auto_mode(&hint(None), &shared).0, Mode::Ranged);
     }
 }
