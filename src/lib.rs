@@ -22,6 +22,7 @@ pub mod accel;
 pub mod app;
 pub mod bench;
 pub mod config;
+pub mod panic;
 pub mod rayfile;
 pub mod render;
 pub mod scene;

@@ -17,7 +17,9 @@ use std::time::Instant;
 use glam::Vec3;
 use rayon::prelude::*;
 
-use raypack::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
+use raypack::accel::traverse::{
+    trace_closest_hinted, trace_closest_masked, trace_occluded_hinted, trace_occluded_masked, TraceHint,
+};
 use raypack::accel::{BuildSettings, Hit, Ray};
 use raypack::render::tiles::record_rays;
 use raypack::render::{Mode, RayKind, RayOrder, RenderSettings, World};
@@ -319,6 +321,42 @@ fn modes_match_single_metal_rough_spheres() {
 
 /// `raypack render` with each mode (and one mix of modes per ray kind)
 /// writes the same PNG, byte for byte, as with `--mode single`.
+/// With a valid mask, inactive rays keep whatever their hit (or occlusion
+/// flag) held and active ones get exactly `single`'s unmasked answer, in
+/// every mode, for masks that are empty, full, sparse and dense.
+#[test]
+fn masked_batches_leave_inactive_rays_unchanged() {
+    let w = world(0).expect("the default scene is embedded");
+    let settings = RenderSettings { width: 64, height: 32, tile_size: 16, ..Default::default() };
+    let primary = record_rays(w, &camera(w), &settings, RayKind::Primary).rays;
+    let random = random_rays(w, 4096, 0xa11);
+    let sentinel = Hit { t: -7.0, instance: 12345, primitive: 678, u: 0.25, v: 0.5 };
+    let mut rng = Rng(0x3a5c);
+    for (rays, tile) in [(&primary, 16u32), (&random, 0)] {
+        let want = closest(w, Mode::Single, &TraceHint::default(), rays, BATCH);
+        let want_occ = occluded(w, Mode::Single, &TraceHint::default(), rays, BATCH);
+        for mode in Mode::ALL {
+            for density in [0, 1, 8, 15, 16] {
+                let hint = TraceHint { tile_width: tile, ..TraceHint::default() };
+                for (b, chunk) in rays.chunks(256).enumerate() {
+                    let active: Vec<bool> = chunk.iter().map(|_| rng.below(16) < density).collect();
+                    let mut hits = vec![sentinel; chunk.len()];
+                    trace_closest_masked(&w.accel, mode, &hint, chunk, &active, &mut hits);
+                    let flags: Vec<bool> = (0..chunk.len()).map(|i| i % 3 == 0).collect();
+                    let mut occ = flags.clone();
+                    trace_occluded_masked(&w.accel, mode, &hint, chunk, &active, &mut occ);
+                    for (i, &a) in active.iter().enumerate() {
+                        let k = b * 256 + i;
+                        let (h, o) = if a { (want[k], want_occ[k]) } else { (sentinel, flags[i]) };
+                        assert!(same(&hits[i], &h), "{mode:?} density {density}: ray {k} active {a}: {:?}", hits[i]);
+                        assert_eq!(occ[i], o, "{mode:?} density {density}: occlusion of ray {k}, active {a}");
+                    }
+                }
+            }
+        }
+    }
+}
+
 fn render_png_case(i: usize) {
     let (name, path) = SCENES[i];
     let scene_arg = match path {

@@ -14,6 +14,7 @@ use std::sync::Arc;
 use glam::Vec3;
 use half::slice::{HalfBitsSliceExt, HalfFloatSliceExt};
 
+use crate::panic::panic_message;
 use crate::render::{render, Frame, RenderSettings, RenderStats, World};
 use crate::scene::Camera;
 
@@ -203,17 +204,6 @@ fn build_pool(threads: usize) -> Result<rayon::ThreadPool, String> {
         .thread_name(|i| format!("raypack-render-{i}"))
         .build()
         .map_err(|e| format!("cannot start {threads} render threads: {e}"))
-}
-
-/// The text of a caught panic.
-pub fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = panic.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = panic.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "unknown panic".to_string()
-    }
 }
 
 /// The `i`-th sub-pixel offset of a (2, 3) Halton sequence, in [-0.5, 0.5);
@@ -431,13 +421,5 @@ mod tests {
         let (done, again) = finish(&mut tracer);
         assert!(done.outcome.is_ok());
         assert_eq!(again, first, "the renderer is deterministic");
-    }
-
-    #[test]
-    fn panic_messages_are_extracted() {
-        let p = catch_unwind(|| panic!("boom {}", 7)).unwrap_err();
-        assert_eq!(panic_message(p.as_ref()), "boom 7");
-        let p = catch_unwind(|| panic!("static")).unwrap_err();
-        assert_eq!(panic_message(p.as_ref()), "static");
     }
 }

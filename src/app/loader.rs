@@ -17,7 +17,7 @@ use crate::accel::BuildSettings;
 use crate::render::World;
 use crate::scene::{self, LoadOptions};
 
-use super::jobs::panic_message;
+use crate::panic::panic_message;
 
 /// A finished load.
 pub struct Loaded {

@@ -293,6 +293,57 @@ pub fn trace_occluded_hinted(
     }
 }
 
+/// Closest hits of the rays whose `active` flag is set (a valid mask, as
+/// Embree's packet calls take): the hits of inactive rays are left as they
+/// were. The active rays are traced as one compacted batch, which has no
+/// screen layout any more unless every ray is active.
+pub fn trace_closest_masked(
+    accel: &Accel,
+    mode: Mode,
+    hint: &TraceHint,
+    rays: &[Ray],
+    active: &[bool],
+    hits: &mut [Hit],
+) {
+    masked(hint, rays, active, hits, Hit::MISS, |h, r, o| trace_closest_hinted(accel, mode, h, r, o, None));
+}
+
+/// Occlusion of the rays whose `active` flag is set; the flags of
+/// inactive rays are left as they were (see [`trace_closest_masked`]).
+pub fn trace_occluded_masked(
+    accel: &Accel,
+    mode: Mode,
+    hint: &TraceHint,
+    rays: &[Ray],
+    active: &[bool],
+    occluded: &mut [bool],
+) {
+    masked(hint, rays, active, occluded, false, |h, r, o| trace_occluded_hinted(accel, mode, h, r, o, None));
+}
+
+/// Runs `trace` on the active rays alone and writes their results back.
+fn masked<T: Copy>(
+    hint: &TraceHint,
+    rays: &[Ray],
+    active: &[bool],
+    out: &mut [T],
+    blank: T,
+    trace: impl FnOnce(&TraceHint, &[Ray], &mut [T]),
+) {
+    assert_eq!(rays.len(), active.len());
+    assert_eq!(rays.len(), out.len());
+    if active.iter().all(|&a| a) {
+        return trace(hint, rays, out);
+    }
+    let lanes: Vec<usize> = (0..rays.len()).filter(|&i| active[i]).collect();
+    let batch: Vec<Ray> = lanes.iter().map(|&i| rays[i]).collect();
+    let mut results = vec![blank; batch.len()];
+    trace(&TraceHint { tile_width: 0, ..*hint }, &batch, &mut results);
+    for (&i, r) in lanes.iter().zip(results) {
+        out[i] = r;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

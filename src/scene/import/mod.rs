@@ -72,6 +72,7 @@ use rayon::prelude::*;
 
 use super::material::Material;
 use super::{Instance, Mesh, Scene};
+use crate::panic::panic_message;
 use mesh::ConvertedMesh;
 
 /// Extensions this importer understands; any other name in
@@ -164,16 +165,6 @@ fn import_guarded(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &Load
     match catch_unwind(AssertUnwindSafe(|| import(bytes, base_dir, name, opts))) {
         Ok(result) => result,
         Err(payload) => Err(format!("internal error while importing: {}", panic_message(&*payload))),
-    }
-}
-
-fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "unknown panic".to_string()
     }
 }
 

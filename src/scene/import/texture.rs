@@ -9,7 +9,8 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::{panic_message, report, Ctx, FirstUse, R};
+use super::{report, Ctx, FirstUse, R};
+use crate::panic::panic_message;
 use crate::scene::material::{Image, Sampler, Texture, Wrap};
 
 /// Largest accepted image side, in pixels.
