@@ -45,6 +45,13 @@ fn stats_reports_bvh() {
     for word in ["BLAS:", "TLAS:", "SAH cost", "nodes", "depth", "memory"] {
         assert!(stdout.contains(word), "stats lacks {word:?}: {stdout}");
     }
+    // `default` names the embedded scene, as for `raypack bench`.
+    let named = raypack(&["stats", "default"]);
+    let (named_out, named_err) = text(&named);
+    assert!(named.status.success(), "{named_err}");
+    let head = |s: &str| s.lines().take(3).collect::<Vec<_>>().join("\n");
+    assert_eq!(head(&named_out), head(&stdout));
+    assert!(stdout.starts_with("scene: default scene (embedded)"), "{stdout}");
 }
 
 fn assert_clean_error(o: &Output, needle: &str) {

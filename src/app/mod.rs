@@ -16,7 +16,7 @@ pub mod overlay;
 pub mod present;
 pub mod window;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use winit::event_loop::EventLoop;
@@ -39,7 +39,7 @@ pub struct ViewOptions {
 /// The `raypack view` command line (also what plain `raypack` runs).
 #[derive(clap::Args, Clone, Debug, Default)]
 pub struct ViewArgs {
-    /// A .gltf or .glb scene to open (default: the embedded default scene).
+    /// A .gltf or .glb scene to open (`default` or nothing: the embedded default scene).
     pub scene: Option<PathBuf>,
     /// Window width in logical pixels (overrides the config).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=16384))]
@@ -62,7 +62,8 @@ pub struct ViewArgs {
 pub fn run_cli(args: ViewArgs) -> anyhow::Result<()> {
     let mut config = Config::load(args.config.as_deref())?;
     config.apply(&CliOverrides { width: args.width, height: args.height });
-    run(ViewOptions { scene: args.scene, config, frames: args.frames, screenshot: args.screenshot })
+    let scene = crate::scene::scene_file(args.scene.as_deref()).map(Path::to_path_buf);
+    run(ViewOptions { scene, config, frames: args.frames, screenshot: args.screenshot })
 }
 
 /// Opens the viewer and runs until the window closes.

@@ -9,7 +9,7 @@ use clap::Args;
 use raypack::accel::BuildSettings;
 use raypack::bench::{self, BenchConfig, Measurement, Variant};
 use raypack::render::{Mode, RayKind, RayOrder, World};
-use raypack::scene::{self, Camera, LoadOptions};
+use raypack::scene::Camera;
 use raypack::simd::Level;
 
 use super::raycast::KindArg;
@@ -125,12 +125,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     );
     let mut all: Vec<Measurement> = Vec::new();
     for path in &scenes {
-        let scene = if path.as_os_str() == "default" {
-            scene::procedural::default_scene()
-        } else {
-            let opts = LoadOptions { allow_outside_uris: args.allow_outside_uris, ..Default::default() };
-            scene::load(path, &opts)?
-        };
+        let scene = super::load_scene(Some(path), args.allow_outside_uris)?;
         let world = World::new(scene, &BuildSettings::default());
         let name = world.scene.name.clone();
         let cameras: Vec<(String, Camera)> = if world.scene.cameras.is_empty() {

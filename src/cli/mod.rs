@@ -54,7 +54,7 @@ pub fn run(cli: Cli) -> Result<()> {
 /// The scene to load: a .gltf/.glb path, or the embedded default scene.
 #[derive(Args, Debug, Clone)]
 pub struct SceneArgs {
-    /// A .gltf or .glb file; without it, the embedded default scene.
+    /// A .gltf or .glb file; `default` or nothing: the embedded default scene.
     pub scene: Option<PathBuf>,
     /// Allow buffer and image URIs outside the scene's folder.
     #[arg(long)]
@@ -69,17 +69,7 @@ pub struct SceneArgs {
 
 impl SceneArgs {
     pub fn load(&self) -> Result<Scene> {
-        match &self.scene {
-            None => Ok(scene::procedural::default_scene()),
-            Some(path) => {
-                let opts = LoadOptions { allow_outside_uris: self.allow_outside_uris, ..Default::default() };
-                let scene = scene::load(path, &opts)?;
-                for w in &scene.warnings {
-                    log::warn!("{}: {w}", path.display());
-                }
-                Ok(scene)
-            }
-        }
+        load_scene(self.scene.as_deref(), self.allow_outside_uris)
     }
 
     pub fn build_settings(&self) -> BuildSettings {
@@ -104,6 +94,21 @@ impl SceneArgs {
         let scene = self.load()?;
         let load = start.elapsed().as_secs_f64();
         Ok((World::new(scene, &self.build_settings()), load))
+    }
+}
+
+/// The scene at `path` (see [`scene::scene_file`]), logging its import warnings.
+pub fn load_scene(path: Option<&Path>, allow_outside_uris: bool) -> Result<Scene> {
+    match scene::scene_file(path) {
+        Some(path) => {
+            let opts = LoadOptions { allow_outside_uris, ..Default::default() };
+            let scene = scene::load(path, &opts)?;
+            for w in &scene.warnings {
+                log::warn!("{}: {w}", path.display());
+            }
+            Ok(scene)
+        }
+        None => Ok(scene::procedural::default_scene()),
     }
 }
 
@@ -261,7 +266,11 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
         out.push_str(&l);
         out.push('\n');
     };
-    line(format!("scene: {} ({})", s.name, path.map_or("embedded".into(), |p| p.display().to_string())));
+    line(format!(
+        "scene: {} ({})",
+        s.name,
+        scene::scene_file(path).map_or("embedded".into(), |p| p.display().to_string())
+    ));
     line(format!(
         "triangles: {} instanced, {} unique; meshes: {}; instances: {}; materials: {}; textures: {}",
         s.instanced_triangle_count(),

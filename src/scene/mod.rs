@@ -9,6 +9,8 @@ pub mod import;
 pub mod material;
 pub mod procedural;
 
+use std::path::Path;
+
 use glam::{Affine3A, Vec2, Vec3, Vec4};
 
 pub use camera::Camera;
@@ -33,6 +35,12 @@ pub struct Scene {
     pub lights_from_file: bool,
     /// Non-fatal problems met while loading (skipped primitives, dropped triangles...).
     pub warnings: Vec<String>,
+}
+
+/// The scene file a command-line path names: None for the embedded
+/// default scene (no path, or `default` unless a file of that name exists).
+pub fn scene_file(path: Option<&Path>) -> Option<&Path> {
+    path.filter(|p| p.as_os_str() != "default" || p.exists())
 }
 
 /// One mesh: all primitives of a glTF mesh merged into one triangle list
