@@ -319,8 +319,6 @@ fn modes_match_single_metal_rough_spheres() {
     scene_case(5, 6_000);
 }
 
-/// `raypack render` with each mode (and one mix of modes per ray kind)
-/// writes the same PNG, byte for byte, as with `--mode single`.
 /// With a valid mask, inactive rays keep whatever their hit (or occlusion
 /// flag) held and active ones get exactly `single`'s unmasked answer, in
 /// every mode, for masks that are empty, full, sparse and dense.
@@ -357,6 +355,8 @@ fn masked_batches_leave_inactive_rays_unchanged() {
     }
 }
 
+/// `raypack render` with each mode (and one mix of modes per ray kind)
+/// writes the same PNG, byte for byte, as with `--mode single`.
 fn render_png_case(i: usize) {
     let (name, path) = SCENES[i];
     let scene_arg = match path {
