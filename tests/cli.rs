@@ -38,6 +38,38 @@ fn render_default_scene_writes_png_and_summary() {
 }
 
 #[test]
+fn render_json_breakdown_adds_up_to_the_frame() {
+    let (out, json) = (tmp("json.png"), tmp("frame.json"));
+    let o = raypack(&[
+        "render",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--width",
+        "96",
+        "--height",
+        "64",
+        "--threads",
+        "2",
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {v}"));
+    let sum = f("trace_ms") + f("shade_ms") + f("generate_ms") + f("other_ms");
+    assert!((sum - f("frame_ms")).abs() < 1e-6 * f("frame_ms").max(1.0), "{v}");
+    assert!(f("trace_ms") > 0.0 && f("shade_ms") > 0.0 && f("generate_ms") > 0.0, "{v}");
+    assert_eq!(v["rays"]["primary"].as_u64(), Some(96 * 64));
+    assert!(v["rays"]["shadow"].as_u64().unwrap() > 0 && v["rays"]["reflection"].is_u64(), "{v}");
+    assert_eq!(v["settings"]["width"].as_u64(), Some(96));
+    assert_eq!(v["machine"]["threads"].as_u64(), Some(2));
+    assert!(v["machine"]["cpu"].as_str().is_some_and(|c| !c.is_empty()) && v["machine"]["simd"].is_string());
+    // The summary line prints the same split.
+    assert!(stdout.contains(&format!("render {:.1} ms (trace {:.1}, shade", f("frame_ms"), f("trace_ms"))), "{stdout}");
+}
+
+#[test]
 fn stats_reports_bvh() {
     let o = raypack(&["stats"]);
     let (stdout, stderr) = text(&o);

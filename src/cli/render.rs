@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use raypack::render::{render, Frame, RenderPlan};
+use raypack::render::{render, Frame, RayKind, RenderPlan, RenderSettings, RenderStats, World};
+use serde_json::{json, Value};
 
 use super::{CameraArgs, RenderOpts, SceneArgs};
 
@@ -23,6 +24,9 @@ pub struct RenderArgs {
     /// Exposure applied before tonemapping.
     #[arg(long, default_value_t = 1.0)]
     pub exposure: f32,
+    /// Also write the frame's breakdown (phase times, rays, settings, machine) as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 pub fn run(args: RenderArgs) -> Result<()> {
@@ -37,6 +41,11 @@ pub fn run(args: RenderArgs) -> Result<()> {
         let mut frame = Frame::new(settings.width, settings.height);
         let stats = render(&world, &camera, &settings, &mut frame);
         frame.save_png(&args.out, args.exposure).with_context(|| format!("cannot write {}", args.out.display()))?;
+        if let Some(path) = &args.json {
+            let report = frame_report(&world, &camera.name, &settings, &stats);
+            let text = serde_json::to_string_pretty(&report).context("cannot serialise the frame report")?;
+            std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+        }
         let s = &world.scene;
         println!(
             "{}: {} triangles ({} unique), {} instances, load {:.0} ms, build {:.0} ms, camera \"{}\", {}x{}, {}",
@@ -53,4 +62,44 @@ pub fn run(args: RenderArgs) -> Result<()> {
         );
         Ok(())
     })
+}
+
+/// The JSON of `--json`: the breakdown's fields at the top level, then rays
+/// per kind, the settings and the machine.
+fn frame_report(world: &World, camera: &str, settings: &RenderSettings, stats: &RenderStats) -> Value {
+    let b = stats.breakdown();
+    let rays: serde_json::Map<String, Value> =
+        RayKind::ALL.iter().map(|k| (k.name().to_string(), json!(stats.rays[k.index()]))).collect();
+    json!({
+        "scene": world.scene.name,
+        "camera": camera,
+        "frame_ms": b.frame_ms,
+        "trace_ms": b.trace_ms,
+        "shade_ms": b.shade_ms,
+        "generate_ms": b.generate_ms,
+        "other_ms": b.other_ms,
+        "trace_ms_by_kind": RayKind::ALL.iter().map(|k| (k.name().to_string(),
+            json!(stats.trace_time[k.index()].as_secs_f64() * 1e3 / stats.threads.max(1) as f64)))
+            .collect::<serde_json::Map<String, Value>>(),
+        "rays": rays,
+        "mrays_per_s": stats.mrays_per_s(),
+        "settings": settings,
+        "machine": {
+            "cpu": cpu_model(),
+            "simd": raypack::simd::Level::best().name(),
+            "threads": stats.threads,
+        },
+    })
+}
+
+/// The CPU's model name (Linux /proc/cpuinfo), or the architecture elsewhere.
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines().find_map(|l| {
+                l.strip_prefix("model name").and_then(|r| r.split_once(':')).map(|(_, v)| v.trim().to_string())
+            })
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }

@@ -21,7 +21,7 @@ use crate::scene::Scene;
 pub use frame::Frame;
 pub use plan::RenderPlan;
 pub use settings::{DebugView, Mode, Modes, RayKind, RayOrder, RenderSettings};
-pub use stats::RenderStats;
+pub use stats::{Breakdown, RenderStats};
 pub use tiles::render;
 
 /// A scene ready to render: the scene and its two-level BVH.
