@@ -188,3 +188,127 @@ fn raycast_round_trip_matches_the_library() {
         assert_eq!(bytes[i] == 1, single::occluded(&world.accel, ray).0, "shadow ray {i}");
     }
 }
+
+#[test]
+fn raycast_writes_diffuse_rays_one_per_primary_hit() {
+    let (primary, diffuse) = (tmp("geo_primary.rays"), tmp("geo_diffuse.rays"));
+    for (kind, out) in [("primary", &primary), ("diffuse", &diffuse)] {
+        let o = raypack(&[
+            "raycast",
+            "--geometry-only",
+            "--write-rays",
+            out.to_str().unwrap(),
+            "--kind",
+            kind,
+            "--width",
+            "40",
+            "--height",
+            "30",
+        ]);
+        assert!(o.status.success(), "{}", text(&o).1);
+    }
+    let (p, d) = (RayFile::read(&primary).unwrap(), RayFile::read(&diffuse).unwrap());
+    assert_eq!(d.query, Query::Closest);
+    let world = World::new(default_scene(), &BuildSettings::default());
+    let hit_pixels: Vec<u32> = p
+        .rays
+        .iter()
+        .zip(&p.pixels)
+        .filter(|(r, _)| single::closest(&world.accel, r).0.is_hit())
+        .map(|(_, &px)| px)
+        .collect();
+    assert!(!hit_pixels.is_empty() && hit_pixels.len() < p.rays.len());
+    assert_eq!(d.pixels, hit_pixels, "one diffuse ray per primary hit, in the primary rays' order");
+    assert!(d.rays.iter().all(|r| r.is_valid() && (r.dir.length() - 1.0).abs() < 1e-5));
+    // Fixed seed: the same file twice.
+    let again = tmp("geo_diffuse2.rays");
+    let o = raypack(&[
+        "raycast",
+        "--geometry-only",
+        "--write-rays",
+        again.to_str().unwrap(),
+        "--kind",
+        "diffuse",
+        "--width",
+        "40",
+        "--height",
+        "30",
+    ]);
+    assert!(o.status.success());
+    assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(&diffuse).unwrap());
+}
+
+#[test]
+fn bench_takes_a_camera_a_light_and_the_diffuse_kind() {
+    let json = tmp("bench.json");
+    let o = raypack(&[
+        "bench",
+        "--width",
+        "48",
+        "--height",
+        "32",
+        "--passes",
+        "1",
+        "--threads",
+        "1",
+        "--modes",
+        "single,auto",
+        "--kinds",
+        "shadow,diffuse",
+        "--eye",
+        "0,3,9",
+        "--target",
+        "0,1,0",
+        "--fov",
+        "60",
+        "--light",
+        "0,4,0",
+        "--geometry-only",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stdout.contains("camera eye \"command line\"") && stdout.contains("geometry only"), "{stdout}");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let ms = report["measurements"].as_array().unwrap();
+    let kinds: Vec<&str> = ms.iter().map(|m| m["kind"].as_str().unwrap()).collect();
+    assert!(kinds.contains(&"diffuse") && kinds.contains(&"shadow") && !kinds.contains(&"primary"), "{kinds:?}");
+    assert!(ms.iter().all(|m| m["rays"].as_u64().unwrap() > 0 && m["mrays_per_s"].as_f64().unwrap() > 0.0));
+    assert!(report["machine"]["cpu"].is_string() && report["machine"]["simd"].is_string());
+
+    // The light moves the shadow rays: one point light, one ray per lit hit at most.
+    let elsewhere = raypack(&[
+        "bench",
+        "--width",
+        "48",
+        "--height",
+        "32",
+        "--passes",
+        "1",
+        "--threads",
+        "1",
+        "--modes",
+        "single",
+        "--kinds",
+        "shadow,primary",
+        "--eye",
+        "0,3,9",
+        "--target",
+        "0,1,0",
+        "--fov",
+        "60",
+        "--light",
+        "0,4,0",
+    ]);
+    let (out, err) = text(&elsewhere);
+    assert!(elsewhere.status.success(), "{err}");
+    let count = |s: &str, k: &str| -> usize {
+        let line = s.lines().find(|l| l.contains("camera eye")).unwrap();
+        line.split(", ").find_map(|p| p.rsplit_once(&format!("{k} ")).map(|(_, n)| n.parse().unwrap())).unwrap()
+    };
+    assert!(count(&out, "shadow") <= count(&out, "primary"), "{out}");
+
+    let help = text(&raypack(&["bench", "--help"])).0;
+    assert!(help.contains("--features embree") || help.contains("--no-embree"), "{help}");
+}

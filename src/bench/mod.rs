@@ -3,27 +3,94 @@
 //!
 //! For each ray kind the recorded rays are cut into the batches the
 //! renderer would hand to the traversal (one screen tile each; primary
-//! batches with their tile layout), and each (mode, kind, thread count) is
-//! timed as the median of `passes` passes after one warm-up pass. The
-//! results of every pass are checked against `single` so a benchmark never
-//! reports a mode that gives different answers.
+//! batches with their tile layout). For each (kind, thread count) every
+//! tracer (each raypack variant, and each mode of a [`Rival`] such as
+//! Embree) runs one warm-up pass, then `passes` timed passes interleaved
+//! round-robin (the starting tracer rotating each round), so that machine
+//! noise hits all of them alike; the median is reported. The results of
+//! every raypack pass are checked against `single` so a benchmark never
+//! reports a mode that gives different answers; a rival's answers are
+//! compared with raypack's with a tolerance ([`Agreement`]).
 //!
 //! Reflection rays: so that every scene has some (Sponza has no mirror),
 //! the recording renders with every surface a mirror (`mirror_metallic_min
 //! = 0`, `mirror_roughness_max = 1`), one bounce; primary and shadow rays
-//! do not depend on that.
+//! do not depend on that. Diffuse rays: see [`diffuse`].
 
-use std::time::Instant;
+pub mod diffuse;
+#[cfg(feature = "embree")]
+pub mod embree;
+
+use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
-use crate::accel::{Hit, Ray};
+use crate::accel::{Accel, BuildSettings, Hit, Ray};
 use crate::render::tiles::{record_rays, RaySet};
 use crate::render::{Mode, RayKind, RayOrder, RenderSettings, World};
-use crate::scene::Camera;
+use crate::scene::{AlphaMode, Camera, Scene};
 use crate::simd::Level;
+
+/// The kinds of ray the benchmark traces: the renderer's three, and
+/// diffuse rays (a bench and `raycast` kind only, see [`diffuse`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Kind {
+    Primary,
+    Shadow,
+    /// Reflection rays (every surface a mirror in the bench).
+    Reflection,
+    /// One cosine-weighted hemisphere ray per primary hit.
+    Diffuse,
+}
+
+impl Kind {
+    pub const ALL: [Kind; 4] = [Kind::Primary, Kind::Shadow, Kind::Reflection, Kind::Diffuse];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Primary => "primary",
+            Kind::Shadow => "shadow",
+            Kind::Reflection => "reflection",
+            Kind::Diffuse => "diffuse",
+        }
+    }
+
+    /// The renderer's kind whose hint the traversal gets: diffuse rays are
+    /// secondary rays (divergent, so `auto` treats them as such).
+    pub fn ray_kind(self) -> RayKind {
+        match self {
+            Kind::Primary => RayKind::Primary,
+            Kind::Shadow => RayKind::Shadow,
+            Kind::Reflection | Kind::Diffuse => RayKind::Secondary,
+        }
+    }
+
+    /// Occlusion queries (shadow rays) rather than closest hits.
+    pub fn occlusion(self) -> bool {
+        self == Kind::Shadow
+    }
+}
+
+/// The rays of `kind` for `camera` with `settings` (the renderer's for
+/// primary, shadow and reflection rays, [`diffuse::record`] for diffuse).
+pub fn record_kind(world: &World, camera: &Camera, settings: &RenderSettings, kind: Kind) -> RaySet {
+    match kind {
+        Kind::Diffuse => diffuse::record(world, camera, settings),
+        _ => record_rays(world, camera, settings, kind.ray_kind()),
+    }
+}
+
+/// Makes every material opaque, so that traversal does no alpha test and
+/// its hits are pure geometry (comparable with a tracer that has none).
+/// raypack's triangle test is double-sided in any case.
+pub fn make_geometry_only(scene: &mut Scene) {
+    for m in &mut scene.materials {
+        m.alpha_mode = AlphaMode::Opaque;
+    }
+}
 
 /// A traversal configuration to time: a mode with its packet settings.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -58,9 +125,9 @@ impl Variant {
         s
     }
 
-    fn hint(&self, kind: RayKind, tile_width: u32) -> TraceHint {
+    fn hint(&self, kind: Kind, tile_width: u32) -> TraceHint {
         TraceHint {
-            kind: Some(kind),
+            kind: Some(kind.ray_kind()),
             tile_width,
             packet_size: self.packet_size,
             ray_order: self.ray_order,
@@ -69,9 +136,28 @@ impl Variant {
     }
 }
 
+/// Another tracer timed beside raypack on exactly the same batches (Embree
+/// with `--features embree`). Every slot of `hits`/`occluded` is written;
+/// invalid rays (`Ray::is_valid`) miss.
+pub trait Rival: Sync {
+    /// "embree".
+    fn name(&self) -> &str;
+    /// Its modes, e.g. "single", "packet16"; `mode` below indexes these.
+    fn modes(&self) -> Vec<String>;
+    /// Closest hits of one batch; `tile_width` as in `TraceHint::tile_width`.
+    fn closest(&self, mode: usize, rays: &[Ray], tile_width: u32, hits: &mut [Hit]);
+    /// Occlusion of one batch.
+    fn occluded(&self, mode: usize, rays: &[Ray], tile_width: u32, occluded: &mut [bool]);
+    /// Builds its acceleration structure for `world` once per build
+    /// setting it reports (on `threads` threads), returning (label, time).
+    fn time_builds(&self, world: &World, threads: usize) -> Vec<(String, Duration)>;
+    /// Facts for the report (version, ISA...), as (key, value).
+    fn describe(&self) -> Vec<(String, String)>;
+}
+
 /// The recorded rays of one kind, cut into tile batches.
 pub struct Batches {
-    pub kind: RayKind,
+    pub kind: Kind,
     pub rays: Vec<Ray>,
     /// (start, end, tile width for a full row-major tile, else 0).
     pub batches: Vec<(usize, usize, u32)>,
@@ -79,7 +165,7 @@ pub struct Batches {
 
 impl Batches {
     /// Cuts a recorded set at tile boundaries (`tile_size` as rendered).
-    pub fn new(kind: RayKind, set: RaySet, tile_size: u32) -> Batches {
+    pub fn new(kind: Kind, set: RaySet, tile_size: u32) -> Batches {
         let w = set.width.max(1);
         let ts = tile_size.max(1);
         let tile_of = |p: u32| ((p / w) / ts, (p % w) / ts);
@@ -91,7 +177,7 @@ impl Batches {
                 let xs = px.iter().map(|p| p % w);
                 let (x0, x1) = (xs.clone().min().unwrap_or(0), xs.max().unwrap_or(0));
                 let tw = x1 - x0 + 1;
-                let full = kind == RayKind::Primary && (i - start) % tw as usize == 0;
+                let full = kind == Kind::Primary && (i - start) % tw as usize == 0;
                 batches.push((start, i, if full { tw } else { 0 }));
                 start = i;
             }
@@ -106,9 +192,17 @@ impl Batches {
     pub fn is_empty(&self) -> bool {
         self.rays.is_empty()
     }
+
+    fn fresh(&self) -> Answer {
+        if self.kind.occlusion() {
+            Answer::Occluded(vec![false; self.len()])
+        } else {
+            Answer::Closest(vec![Hit::MISS; self.len()])
+        }
+    }
 }
 
-/// Results of one pass (closest hits or occlusion), for the check.
+/// Results of one pass (closest hits or occlusion), for the checks.
 #[derive(PartialEq)]
 enum Answer {
     Closest(Vec<Hit>),
@@ -125,58 +219,238 @@ fn same_hits(a: &[Hit], b: &[Hit]) -> bool {
         })
 }
 
+fn same_answer(a: &Answer, b: &Answer) -> bool {
+    match (a, b) {
+        (Answer::Closest(a), Answer::Closest(b)) => same_hits(a, b),
+        (a, b) => a == b,
+    }
+}
+
+/// Something timed: a raypack variant or a rival's mode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Tracer {
+    Raypack(Variant),
+    Rival(usize),
+}
+
+/// The batches as disjoint output slices, one per batch.
+fn split<'a, T>(out: &'a mut [T], b: &Batches) -> Vec<&'a mut [T]> {
+    let mut parts = Vec::with_capacity(b.batches.len());
+    let mut rest = out;
+    for &(s, e, _) in &b.batches {
+        let (h, r) = std::mem::take(&mut rest).split_at_mut(e - s);
+        parts.push(h);
+        rest = r;
+    }
+    parts
+}
+
 /// One pass over all batches on the current rayon pool; returns the time
-/// spent tracing (wall) and the answers.
-fn pass(world: &World, v: &Variant, b: &Batches, answer: &mut Answer) -> f64 {
+/// spent tracing (wall).
+fn pass(world: &World, rival: Option<&dyn Rival>, t: Tracer, b: &Batches, answer: &mut Answer) -> f64 {
     let accel = &world.accel;
-    let t = Instant::now();
+    let start = Instant::now();
     match answer {
         Answer::Closest(hits) => {
-            let mut out: Vec<&mut [Hit]> = Vec::with_capacity(b.batches.len());
-            let mut rest = &mut hits[..];
-            for &(s, e, _) in &b.batches {
-                let (h, r) = std::mem::take(&mut rest).split_at_mut(e - s);
-                out.push(h);
-                rest = r;
-            }
-            out.into_par_iter().zip(b.batches.par_iter()).for_each(|(h, &(s, e, tw))| {
-                trace_closest_hinted(accel, v.mode, &v.hint(b.kind, tw), &b.rays[s..e], h, None)
+            let parts = split(hits, b);
+            parts.into_par_iter().zip(b.batches.par_iter()).for_each(|(h, &(s, e, tw))| match t {
+                Tracer::Raypack(v) => trace_closest_hinted(accel, v.mode, &v.hint(b.kind, tw), &b.rays[s..e], h, None),
+                Tracer::Rival(m) => rival.expect("a rival mode needs the rival").closest(m, &b.rays[s..e], tw, h),
             });
         }
         Answer::Occluded(occ) => {
-            let mut out: Vec<&mut [bool]> = Vec::with_capacity(b.batches.len());
-            let mut rest = &mut occ[..];
-            for &(s, e, _) in &b.batches {
-                let (o, r) = std::mem::take(&mut rest).split_at_mut(e - s);
-                out.push(o);
-                rest = r;
-            }
-            out.into_par_iter().zip(b.batches.par_iter()).for_each(|(o, &(s, e, tw))| {
-                trace_occluded_hinted(accel, v.mode, &v.hint(b.kind, tw), &b.rays[s..e], o, None)
+            let parts = split(occ, b);
+            parts.into_par_iter().zip(b.batches.par_iter()).for_each(|(o, &(s, e, tw))| match t {
+                Tracer::Raypack(v) => trace_occluded_hinted(accel, v.mode, &v.hint(b.kind, tw), &b.rays[s..e], o, None),
+                Tracer::Rival(m) => rival.expect("a rival mode needs the rival").occluded(m, &b.rays[s..e], tw, o),
             });
         }
     }
-    t.elapsed().as_secs_f64()
+    start.elapsed().as_secs_f64()
 }
 
-/// One timed (scene, camera, kind, variant, threads) cell.
+/// One timed (scene, camera, kind, tracer, threads) cell.
 #[derive(Clone, Debug, Serialize)]
 pub struct Measurement {
     pub scene: String,
     pub camera: String,
     pub kind: &'static str,
+    /// "raypack", or the rival's name.
+    pub tracer: String,
+    /// The row label: raypack's variant label, or "<rival> <mode>".
     pub variant: String,
-    pub mode: &'static str,
+    pub mode: String,
     pub threads: usize,
     pub rays: usize,
     /// Median pass time in milliseconds.
     pub median_ms: f64,
     pub min_ms: f64,
     pub mrays_per_s: f64,
-    /// Over `single` with the same kind and thread count.
+    /// Over the same tracer's `single` with the same kind and thread count.
     pub speedup: f64,
-    /// Same answers as `single` in every pass.
-    pub identical: bool,
+    /// raypack rows: same answers as `single` in every pass. Rival rows:
+    /// None (see [`Agreement`]).
+    pub identical: Option<bool>,
+}
+
+/// raypack against the rival for one (scene, camera, kind, threads), from
+/// the medians of one interleaved run. Ratios above 1: raypack is faster.
+#[derive(Clone, Debug, Serialize)]
+pub struct Ratio {
+    pub scene: String,
+    pub camera: String,
+    pub kind: &'static str,
+    pub threads: usize,
+    pub raypack_best: String,
+    pub raypack_best_mrays_per_s: f64,
+    pub rival_best: String,
+    pub rival_best_mrays_per_s: f64,
+    /// raypack's best mode over the rival's best mode.
+    pub best_ratio: f64,
+    /// raypack `single` over the rival's single-ray mode.
+    pub single_ratio: f64,
+}
+
+/// How well a rival's answers agree with raypack `single`'s on one ray set.
+/// A closest hit agrees when both miss, or both hit with t within
+/// [`t_tolerance`]; an occlusion answer when both say the same.
+#[derive(Clone, Debug, Serialize)]
+pub struct Agreement {
+    pub scene: String,
+    pub camera: String,
+    pub kind: &'static str,
+    /// The rival's mode ("embree single", ...).
+    pub rival: String,
+    pub rays: usize,
+    /// Rays where raypack and the rival agree on hit or miss.
+    pub hit_miss_agree: usize,
+    /// Hit by raypack only / by the rival only.
+    pub raypack_only: usize,
+    pub rival_only: usize,
+    /// Hit (occluded) by both.
+    pub both_hit: usize,
+    /// Closest hits: of `both_hit`, those with t within tolerance, and
+    /// those with the same instance and triangle (None for occlusion).
+    pub t_agree: Option<usize>,
+    pub same_primitive: Option<usize>,
+    /// Agreeing rays (hit/miss, and t when both hit) over all rays.
+    pub fraction: f64,
+    /// Largest |t difference| / tolerance over rays both hit.
+    pub worst_t_over_tolerance: f64,
+}
+
+/// The tolerance on t between two tracers: 1e-4 relative, plus 4 ulps of
+/// the origin's largest coordinate (the rounding of the hit point's
+/// position) in units of the ray's direction.
+pub fn t_tolerance(ray: &Ray, t: f32) -> f32 {
+    let m = ray.origin.abs().max_element();
+    let ulp = m.next_up() - m;
+    1e-4 * t.abs() + 4.0 * ulp / ray.dir.length()
+}
+
+fn agreement(rays: &[Ray], ours: &Answer, theirs: &Answer) -> Agreement {
+    let mut a = Agreement {
+        scene: String::new(),
+        camera: String::new(),
+        kind: "",
+        rival: String::new(),
+        rays: rays.len(),
+        hit_miss_agree: 0,
+        raypack_only: 0,
+        rival_only: 0,
+        both_hit: 0,
+        t_agree: None,
+        same_primitive: None,
+        fraction: 1.0,
+        worst_t_over_tolerance: 0.0,
+    };
+    let mut agree = 0;
+    match (ours, theirs) {
+        (Answer::Closest(o), Answer::Closest(t)) => {
+            let (mut t_agree, mut same) = (0, 0);
+            for ((r, x), y) in rays.iter().zip(o).zip(t) {
+                match (x.is_hit(), y.is_hit()) {
+                    (true, true) => {
+                        a.hit_miss_agree += 1;
+                        a.both_hit += 1;
+                        let tol = t_tolerance(r, x.t);
+                        let off = ((x.t - y.t).abs() / tol) as f64;
+                        a.worst_t_over_tolerance = a.worst_t_over_tolerance.max(off);
+                        if (x.t - y.t).abs() <= tol {
+                            t_agree += 1;
+                            agree += 1;
+                        }
+                        if (x.instance, x.primitive) == (y.instance, y.primitive) {
+                            same += 1;
+                        }
+                    }
+                    (false, false) => {
+                        a.hit_miss_agree += 1;
+                        agree += 1;
+                    }
+                    (true, false) => a.raypack_only += 1,
+                    (false, true) => a.rival_only += 1,
+                }
+            }
+            (a.t_agree, a.same_primitive) = (Some(t_agree), Some(same));
+        }
+        (Answer::Occluded(o), Answer::Occluded(t)) => {
+            for (&x, &y) in o.iter().zip(t) {
+                match (x, y) {
+                    (true, false) => a.raypack_only += 1,
+                    (false, true) => a.rival_only += 1,
+                    _ => {
+                        a.hit_miss_agree += 1;
+                        agree += 1;
+                        a.both_hit += x as usize;
+                    }
+                }
+            }
+        }
+        _ => unreachable!("both answers are of the ray set's query"),
+    }
+    if !rays.is_empty() {
+        a.fraction = agree as f64 / rays.len() as f64;
+    }
+    a
+}
+
+/// A build time: the median of the interleaved builds.
+#[derive(Clone, Debug, Serialize)]
+pub struct BuildTime {
+    pub scene: String,
+    /// "raypack BLAS", "raypack BLAS+TLAS", "embree HIGH"...
+    pub what: String,
+    pub threads: usize,
+    pub median_ms: f64,
+    pub builds: usize,
+}
+
+/// Everything one `raypack bench` run measured, for `--json`.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Report {
+    /// CPU model, SIMD level, thread counts, and what the rival reports.
+    #[serde(serialize_with = "ser_pairs")]
+    pub machine: Vec<(String, String)>,
+    pub measurements: Vec<Measurement>,
+    pub ratios: Vec<Ratio>,
+    pub agreement: Vec<Agreement>,
+    pub builds: Vec<BuildTime>,
+}
+
+/// (key, value) pairs as a JSON object, in order.
+fn ser_pairs<S: serde::Serializer>(pairs: &[(String, String)], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_map(pairs.iter().map(|(k, v)| (k, v)))
+}
+
+/// The CPU model from /proc/cpuinfo (Linux), else "unknown".
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().into())
+        })
+        .unwrap_or_else(|| "unknown".into())
 }
 
 /// What to run.
@@ -188,7 +462,7 @@ pub struct BenchConfig {
     pub passes: usize,
     pub threads: Vec<usize>,
     pub variants: Vec<Variant>,
-    pub kinds: Vec<RayKind>,
+    pub kinds: Vec<Kind>,
 }
 
 impl Default for BenchConfig {
@@ -200,36 +474,54 @@ impl Default for BenchConfig {
             passes: 5,
             threads: vec![1, std::thread::available_parallelism().map_or(1, |n| n.get())],
             variants: Mode::ALL.into_iter().map(Variant::new).collect(),
-            kinds: RayKind::ALL.to_vec(),
+            kinds: Kind::ALL.to_vec(),
         }
     }
 }
 
-/// The ray sets of one camera: primary, shadow, reflection.
+/// The ray sets of one camera, one per configured kind.
 pub fn record(world: &World, camera: &Camera, cfg: &BenchConfig) -> Vec<Batches> {
     let base = RenderSettings { width: cfg.width, height: cfg.height, tile_size: cfg.tile_size, ..Default::default() };
     let mirrors = RenderSettings { mirror_metallic_min: 0.0, mirror_roughness_max: 1.0, max_depth: 1, ..base.clone() };
     cfg.kinds
         .iter()
         .map(|&kind| {
-            let s = if kind == RayKind::Secondary { &mirrors } else { &base };
-            Batches::new(kind, record_rays(world, camera, s, kind), cfg.tile_size)
+            let s = if kind == Kind::Reflection { &mirrors } else { &base };
+            Batches::new(kind, record_kind(world, camera, s, kind), cfg.tile_size)
         })
         .collect()
 }
 
-/// Times every variant on every ray set, for each thread count; `progress`
-/// sees each measurement as it is made.
+fn median(times: &mut [f64]) -> f64 {
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+/// Times every variant (and every mode of `rival`) on every ray set, for
+/// each thread count, passes interleaved; `progress` sees each measurement
+/// as it is made. Agreement with the rival is taken at the first thread
+/// count (answers do not depend on it).
 pub fn run(
     scene: &str,
     camera: &str,
     world: &World,
     sets: &[Batches],
     cfg: &BenchConfig,
+    rival: Option<&dyn Rival>,
     mut progress: impl FnMut(&Measurement),
-) -> Vec<Measurement> {
-    let mut out = Vec::new();
-    for &threads in &cfg.threads {
+) -> Report {
+    let mut report = Report::default();
+    let single = Variant::new(Mode::Single);
+    let mut tracers = vec![Tracer::Raypack(single)];
+    tracers.extend(cfg.variants.iter().copied().filter(|v| *v != single).map(Tracer::Raypack));
+    let rival_modes = rival.map_or_else(Vec::new, |r| r.modes());
+    tracers.extend((0..rival_modes.len()).map(Tracer::Rival));
+    let rival_name = rival.map_or("", |r| r.name());
+    let label = |t: Tracer| match t {
+        Tracer::Raypack(v) => v.label(),
+        Tracer::Rival(m) => format!("{rival_name} {}", rival_modes[m]),
+    };
+    for (ti, &threads) in cfg.threads.iter().enumerate() {
         let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build() {
             Ok(p) => p,
             Err(e) => {
@@ -237,61 +529,127 @@ pub fn run(
                 continue;
             }
         };
-        for b in sets {
-            if b.is_empty() {
-                continue;
-            }
-            let fresh = || match b.kind {
-                RayKind::Shadow => Answer::Occluded(vec![false; b.len()]),
-                _ => Answer::Closest(vec![Hit::MISS; b.len()]),
-            };
-            // `single` first: the reference answers and the baseline time.
-            let single = Variant::new(Mode::Single);
-            let mut reference = fresh();
-            let mut single_ms = 1.0;
-            let mut list = vec![single];
-            list.extend(cfg.variants.iter().copied().filter(|v| *v != single));
-            for v in list {
-                let mut answer = fresh();
-                let mut times = Vec::with_capacity(cfg.passes);
-                let mut identical = true;
-                pool.install(|| {
-                    pass(world, &v, b, &mut answer);
-                    for _ in 0..cfg.passes.max(1) {
-                        times.push(pass(world, &v, b, &mut answer));
-                        identical &= match (&answer, &reference) {
-                            _ if v == single => true,
-                            (Answer::Closest(a), Answer::Closest(r)) => same_hits(a, r),
-                            (a, r) => a == r,
-                        };
+        for b in sets.iter().filter(|b| !b.is_empty()) {
+            let n = tracers.len();
+            let mut times = vec![Vec::with_capacity(cfg.passes); n];
+            let mut identical = vec![true; n];
+            pool.install(|| {
+                // `single`'s warm-up gives the reference answers.
+                let mut reference = b.fresh();
+                pass(world, rival, tracers[0], b, &mut reference);
+                let mut scratch = b.fresh();
+                for &t in &tracers[1..] {
+                    pass(world, rival, t, b, &mut scratch);
+                    if let (Tracer::Rival(_), 0) = (t, ti) {
+                        let mut a = agreement(&b.rays, &reference, &scratch);
+                        (a.scene, a.camera, a.kind, a.rival) = (scene.into(), camera.into(), b.kind.name(), label(t));
+                        report.agreement.push(a);
                     }
-                });
-                times.sort_by(f64::total_cmp);
-                let median = times[times.len() / 2];
-                let ms = median * 1e3;
-                if v == single {
-                    single_ms = ms;
-                    reference = answer;
                 }
+                for p in 0..cfg.passes.max(1) {
+                    for j in (0..n).map(|j| (j + p) % n) {
+                        times[j].push(pass(world, rival, tracers[j], b, &mut scratch));
+                        if let Tracer::Raypack(_) = tracers[j] {
+                            identical[j] &= same_answer(&scratch, &reference);
+                        }
+                    }
+                }
+            });
+            let medians: Vec<f64> = times.iter_mut().map(|t| median(t) * 1e3).collect();
+            let rival_single = tracers.iter().position(|&t| t == Tracer::Rival(0));
+            let mut cells = Vec::with_capacity(n);
+            for (j, &t) in tracers.iter().enumerate() {
+                let base = match t {
+                    Tracer::Raypack(_) => medians[0],
+                    Tracer::Rival(_) => rival_single.map_or(medians[j], |k| medians[k]),
+                };
                 let m = Measurement {
                     scene: scene.to_string(),
                     camera: camera.to_string(),
                     kind: b.kind.name(),
-                    variant: v.label(),
-                    mode: v.mode.name(),
+                    tracer: match t {
+                        Tracer::Raypack(_) => "raypack".into(),
+                        Tracer::Rival(_) => rival_name.into(),
+                    },
+                    variant: label(t),
+                    mode: match t {
+                        Tracer::Raypack(v) => v.mode.name().into(),
+                        Tracer::Rival(m) => rival_modes[m].clone(),
+                    },
                     threads,
                     rays: b.len(),
-                    median_ms: ms,
-                    min_ms: times[0] * 1e3,
-                    mrays_per_s: b.len() as f64 / median * 1e-6,
-                    speedup: single_ms / ms,
-                    identical,
+                    median_ms: medians[j],
+                    min_ms: times[j][0] * 1e3,
+                    mrays_per_s: b.len() as f64 / medians[j] * 1e-3,
+                    speedup: base / medians[j],
+                    identical: matches!(t, Tracer::Raypack(_)).then_some(identical[j]),
                 };
                 progress(&m);
-                if v != single || cfg.variants.contains(&single) {
-                    out.push(m);
+                // `single` is always timed (the baseline), reported when asked for.
+                if j > 0 || cfg.variants.contains(&single) {
+                    report.measurements.push(m.clone());
                 }
+                cells.push(m);
             }
+            if let Some(k) = rival_single {
+                let best = |raypack: bool| {
+                    cells
+                        .iter()
+                        .filter(|m| (m.tracer == "raypack") == raypack)
+                        .min_by(|x, y| x.median_ms.total_cmp(&y.median_ms))
+                        .expect("both tracers have a row")
+                };
+                let (ours, theirs) = (best(true), best(false));
+                report.ratios.push(Ratio {
+                    scene: scene.into(),
+                    camera: camera.into(),
+                    kind: b.kind.name(),
+                    threads,
+                    raypack_best: ours.variant.clone(),
+                    raypack_best_mrays_per_s: ours.mrays_per_s,
+                    rival_best: theirs.variant.clone(),
+                    rival_best_mrays_per_s: theirs.mrays_per_s,
+                    best_ratio: theirs.median_ms / ours.median_ms,
+                    single_ratio: medians[k] / medians[0],
+                });
+            }
+        }
+    }
+    report
+}
+
+/// Build times of raypack (`Accel::build`: all BLASes, and BLASes plus
+/// TLAS) and of the rival's builds, per thread count, `reps` builds each
+/// interleaved (raypack, then the rival's), medians.
+pub fn time_builds(world: &World, threads: &[usize], reps: usize, rival: &dyn Rival) -> Vec<BuildTime> {
+    let mut out = Vec::new();
+    for &n in threads {
+        let Ok(pool) = rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build() else { continue };
+        let mut times: Vec<(String, Vec<f64>)> = Vec::new();
+        let mut add = |what: String, d: Duration| match times.iter_mut().find(|(w, _)| *w == what) {
+            Some((_, v)) => v.push(d.as_secs_f64()),
+            None => times.push((what, vec![d.as_secs_f64()])),
+        };
+        for _ in 0..reps.max(1) {
+            let (blas, total) = pool.install(|| {
+                let start = Instant::now();
+                let accel = Accel::build(&world.scene, &BuildSettings::default());
+                (accel.blas_build_time, start.elapsed())
+            });
+            add("raypack BLAS".into(), blas);
+            add("raypack BLAS+TLAS".into(), total);
+            for (what, d) in rival.time_builds(world, n) {
+                add(what, d);
+            }
+        }
+        for (what, mut v) in times {
+            out.push(BuildTime {
+                scene: world.scene.name.clone(),
+                what,
+                threads: n,
+                median_ms: median(&mut v) * 1e3,
+                builds: v.len(),
+            });
         }
     }
     out
@@ -300,10 +658,13 @@ pub fn run(
 /// A Markdown table of measurements: one row per (scene, camera, variant,
 /// threads), Mrays/s and speedup per kind.
 pub fn table(ms: &[Measurement]) -> String {
-    let mut s = String::from(
-        "| scene | camera | mode | threads | primary Mrays/s | x | shadow Mrays/s | x | reflection Mrays/s | x |\n\
-         |---|---|---|---:|---:|---:|---:|---:|---:|---:|\n",
-    );
+    let mut s = String::from("| scene | camera | mode | threads |");
+    for k in Kind::ALL {
+        s += &format!(" {} Mrays/s | x |", k.name());
+    }
+    s += "\n|---|---|---|---:|";
+    s += &"---:|---:|".repeat(Kind::ALL.len());
+    s += "\n";
     let mut keys: Vec<(String, String, String, usize)> = Vec::new();
     for m in ms {
         let k = (m.scene.clone(), m.camera.clone(), m.variant.clone(), m.threads);
@@ -312,7 +673,7 @@ pub fn table(ms: &[Measurement]) -> String {
         }
     }
     for (scene, camera, variant, threads) in keys {
-        let cell = |kind: RayKind| {
+        let cell = |kind: Kind| {
             ms.iter()
                 .find(|m| {
                     m.scene == scene
@@ -322,15 +683,100 @@ pub fn table(ms: &[Measurement]) -> String {
                         && m.kind == kind.name()
                 })
                 .map_or(" | ".to_string(), |m| {
-                    format!("{:.2}{} | {:.2}", m.mrays_per_s, if m.identical { "" } else { " (DIFFERS)" }, m.speedup)
+                    let differs = if m.identical == Some(false) { " (DIFFERS)" } else { "" };
+                    format!("{:.2}{differs} | {:.2}", m.mrays_per_s, m.speedup)
                 })
         };
+        s += &format!("| {scene} | {camera} | {variant} | {threads} |");
+        for k in Kind::ALL {
+            s += &format!(" {} |", cell(k));
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// The ratios as a Markdown table.
+pub fn ratio_table(rs: &[Ratio]) -> String {
+    let mut s = String::from(
+        "| scene | camera | kind | threads | raypack best | Mrays/s | rival best | Mrays/s | best / best | single / single |\n\
+         |---|---|---|---:|---|---:|---|---:|---:|---:|\n",
+    );
+    for r in rs {
         s += &format!(
-            "| {scene} | {camera} | {variant} | {threads} | {} | {} | {} |\n",
-            cell(RayKind::Primary),
-            cell(RayKind::Shadow),
-            cell(RayKind::Secondary)
+            "| {} | {} | {} | {} | {} | {:.2} | {} | {:.2} | {:.2}x | {:.2}x |\n",
+            r.scene,
+            r.camera,
+            r.kind,
+            r.threads,
+            r.raypack_best,
+            r.raypack_best_mrays_per_s,
+            r.rival_best,
+            r.rival_best_mrays_per_s,
+            r.best_ratio,
+            r.single_ratio
         );
     }
     s
+}
+
+/// The agreement as a Markdown table.
+pub fn agreement_table(a: &[Agreement]) -> String {
+    let mut s = String::from(
+        "| scene | camera | kind | against | rays | hit/miss agree | raypack only | rival only | both hit | t within tol. | same triangle | worst dt/tol | agreement |\n\
+         |---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let opt = |v: Option<usize>| v.map_or("-".to_string(), |v| v.to_string());
+    for g in a {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.4}% |\n",
+            g.scene,
+            g.camera,
+            g.kind,
+            g.rival,
+            g.rays,
+            g.hit_miss_agree,
+            g.raypack_only,
+            g.rival_only,
+            g.both_hit,
+            opt(g.t_agree),
+            opt(g.same_primitive),
+            g.worst_t_over_tolerance,
+            g.fraction * 100.0
+        );
+    }
+    s
+}
+
+/// The build times as a Markdown table.
+pub fn build_table(b: &[BuildTime]) -> String {
+    let mut s = String::from("| scene | build | threads | median ms | builds |\n|---|---|---:|---:|---:|\n");
+    for t in b {
+        s += &format!("| {} | {} | {} | {:.1} | {} |\n", t.scene, t.what, t.threads, t.median_ms, t.builds);
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::procedural::default_scene;
+    use glam::Vec3;
+
+    #[test]
+    fn geometry_only_turns_the_alpha_test_off() {
+        let mut scene = default_scene();
+        scene.materials[0].alpha_mode = AlphaMode::Mask { cutoff: 0.5 };
+        assert!(Accel::build(&scene, &BuildSettings::default()).has_alpha_test());
+        make_geometry_only(&mut scene);
+        assert!(!Accel::build(&scene, &BuildSettings::default()).has_alpha_test());
+    }
+
+    #[test]
+    fn tolerance_is_relative_plus_origin_ulps() {
+        let r = Ray::new(Vec3::new(1024.0, 0.0, 0.0), Vec3::new(0.0, 2.0, 0.0), 0.0, f32::INFINITY);
+        // ulp(1024) = 2^-13, 4 of them over |dir| = 2.
+        assert_eq!(t_tolerance(&r, 0.0), 4.0 * 2f32.powi(-13) / 2.0);
+        assert_eq!(t_tolerance(&r, 10.0), 1e-4 * 10.0 + 2f32.powi(-12));
+    }
 }

@@ -1,18 +1,27 @@
 //! `raypack bench`: time every traversal mode on the rays the renderer
-//! traces (see `raypack::bench`).
+//! traces (see `raypack::bench`), with `--features embree` beside Embree.
 
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use glam::Vec3;
 
 use raypack::accel::BuildSettings;
-use raypack::bench::{self, BenchConfig, Measurement, Variant};
-use raypack::render::{Mode, RayKind, RayOrder, World};
-use raypack::scene::Camera;
+use raypack::bench::{self, BenchConfig, Kind, Report, Rival, Variant};
+use raypack::render::{Mode, RayOrder, World};
+use raypack::scene::{Camera, Light, LightKind};
 use raypack::simd::Level;
 
-use super::raycast::KindArg;
+/// What `raypack bench --help` says about Embree.
+#[cfg(feature = "embree")]
+pub const EMBREE_HELP: &str = "Built with the `embree` feature: Embree 3's single-ray and 4/8/16-ray packet modes are \
+timed as extra rows on the same rays and batches (passes interleaved with raypack's), raypack traces geometry only \
+(no alpha test), and the ratios, hit agreement and build times (raypack, Embree HIGH and MEDIUM) are printed. \
+--no-embree leaves Embree out.";
+#[cfg(not(feature = "embree"))]
+pub const EMBREE_HELP: &str = "To time Embree 3 side by side on the same rays (ratios, hit agreement, build times), \
+install Debian's libembree-dev and build with `cargo build --release --features embree`.";
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
@@ -23,6 +32,28 @@ pub struct BenchArgs {
     /// skipped); default: the first (or one framing the scene).
     #[arg(long, value_delimiter = ',')]
     pub cameras: Vec<usize>,
+    /// Eye position x,y,z: one camera looking from here (replaces --cameras).
+    #[arg(long, value_parser = super::parse_vec3, allow_hyphen_values = true, requires = "target")]
+    pub eye: Option<Vec3>,
+    /// Look-at target x,y,z (with --eye).
+    #[arg(long, value_parser = super::parse_vec3, allow_hyphen_values = true, requires = "eye")]
+    pub target: Option<Vec3>,
+    /// Up vector x,y,z (with --eye).
+    #[arg(long, value_parser = super::parse_vec3, allow_hyphen_values = true, default_value = "0,1,0")]
+    pub up: Vec3,
+    /// Vertical field of view in degrees (default: the camera's, 50 with --eye).
+    #[arg(long)]
+    pub fov: Option<f32>,
+    /// One point light at x,y,z replacing the scene's lights (for the shadow rays).
+    #[arg(long, value_parser = super::parse_vec3, allow_hyphen_values = true)]
+    pub light: Option<Vec3>,
+    /// Trace geometry only: every material opaque, no alpha test (always on with Embree rows).
+    #[arg(long)]
+    pub geometry_only: bool,
+    /// Leave Embree's rows out.
+    #[cfg(feature = "embree")]
+    #[arg(long)]
+    pub no_embree: bool,
     #[arg(long, default_value_t = 1280)]
     pub width: u32,
     #[arg(long, default_value_t = 720)]
@@ -41,7 +72,7 @@ pub struct BenchArgs {
     pub modes: Vec<Mode>,
     /// Ray kinds (default: all).
     #[arg(long, value_enum, value_delimiter = ',')]
-    pub kinds: Vec<KindArg>,
+    pub kinds: Vec<Kind>,
     /// Ranged packet sides to time (default: 16).
     #[arg(long, value_delimiter = ',')]
     pub packet_sizes: Vec<u32>,
@@ -59,12 +90,44 @@ pub struct BenchArgs {
     pub allow_outside_uris: bool,
 }
 
+impl BenchArgs {
+    #[cfg(feature = "embree")]
+    fn with_embree(&self) -> bool {
+        !self.no_embree
+    }
+
+    #[cfg(not(feature = "embree"))]
+    fn with_embree(&self) -> bool {
+        false
+    }
+}
+
+/// Embree on `world` as the rival, when built in and wanted.
+#[cfg(feature = "embree")]
+fn rival(args: &BenchArgs, world: &World) -> Result<Option<Box<dyn Rival>>> {
+    if !args.with_embree() {
+        return Ok(None);
+    }
+    let e = bench::embree::Embree::new(world).map_err(anyhow::Error::msg)?;
+    Ok(Some(Box::new(e)))
+}
+
+#[cfg(not(feature = "embree"))]
+fn rival(_: &BenchArgs, _: &World) -> Result<Option<Box<dyn Rival>>> {
+    Ok(None)
+}
+
 pub fn run(args: BenchArgs) -> Result<()> {
     if args.passes == 0 {
         bail!("--passes must be at least 1");
     }
     if args.width == 0 || args.height == 0 || args.tile_size == 0 {
         bail!("--width, --height and --tile-size must be at least 1");
+    }
+    if let Some(fov) = args.fov {
+        if !(fov > 0.0 && fov < 180.0) {
+            bail!("--fov must be between 0 and 180 degrees, got {fov}");
+        }
     }
     let mut cfg = BenchConfig {
         width: args.width,
@@ -80,7 +143,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         cfg.threads = args.threads.clone();
     }
     if !args.kinds.is_empty() {
-        cfg.kinds = args.kinds.iter().map(|&k| RayKind::from(k)).collect();
+        cfg.kinds = args.kinds.clone();
     }
     let modes = if args.modes.is_empty() { Mode::ALL.to_vec() } else { args.modes.clone() };
     let sizes = if args.packet_sizes.is_empty() { vec![16] } else { args.packet_sizes.clone() };
@@ -112,23 +175,61 @@ pub fn run(args: BenchArgs) -> Result<()> {
             }
         }
     }
+    let geometry_only = args.geometry_only || args.with_embree();
 
     let scenes = if args.scenes.is_empty() { vec![PathBuf::from("default")] } else { args.scenes.clone() };
     println!(
-        "raypack bench: {}x{}, tile {}, {} passes (median), threads {:?}, SIMD {}",
+        "raypack bench: {}x{}, tile {}, {} passes (median, interleaved), threads {:?}, SIMD {}, CPU {}{}",
         cfg.width,
         cfg.height,
         cfg.tile_size,
         cfg.passes,
         cfg.threads,
-        Level::best()
+        Level::best(),
+        bench::cpu_model(),
+        if geometry_only { ", geometry only (no alpha test)" } else { "" }
     );
-    let mut all: Vec<Measurement> = Vec::new();
+    let mut all = Report {
+        machine: vec![
+            ("cpu".into(), bench::cpu_model()),
+            ("simd".into(), Level::best().name().into()),
+            ("threads".into(), format!("{:?}", cfg.threads)),
+            ("geometry only".into(), geometry_only.to_string()),
+        ],
+        ..Default::default()
+    };
     for path in &scenes {
-        let scene = super::load_scene(Some(path), args.allow_outside_uris)?;
+        let mut scene = super::load_scene(Some(path), args.allow_outside_uris)?;
+        if geometry_only {
+            bench::make_geometry_only(&mut scene);
+        }
+        if let Some(p) = args.light {
+            let b = scene.bounds();
+            let diag = if b.is_empty() { 1.0 } else { b.diagonal().length().max(1e-6) };
+            scene.lights = vec![Light {
+                name: "bench light".into(),
+                kind: LightKind::Point,
+                intensity: Vec3::splat(0.15 * diag * diag),
+                position: p,
+                direction: Vec3::NEG_Z,
+                range: None,
+            }];
+            scene.lights_from_file = true;
+        }
         let world = World::new(scene, &BuildSettings::default());
         let name = world.scene.name.clone();
-        let cameras: Vec<(String, Camera)> = if world.scene.cameras.is_empty() {
+        let rival = rival(&args, &world)?;
+        if let Some(r) = &rival {
+            for (k, v) in r.describe() {
+                if !all.machine.iter().any(|(key, _)| *key == k) {
+                    println!("{k}: {v}");
+                    all.machine.push((k, v));
+                }
+            }
+        }
+        let mut cameras: Vec<(String, Camera)> = if let (Some(eye), Some(target)) = (args.eye, args.target) {
+            vec![("eye".into(), Camera::look_at("command line", eye, target, args.up, 50f32.to_radians()))]
+        } else if world.scene.cameras.is_empty() {
             vec![("framing".into(), Camera::framing(&world.scene.bounds()))]
         } else if args.cameras.is_empty() {
             vec![("0".into(), world.scene.cameras[0].clone())]
@@ -138,11 +239,16 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 .filter_map(|&i| world.scene.cameras.get(i).map(|c| (i.to_string(), c.clone())))
                 .collect()
         };
+        if let Some(fov) = args.fov {
+            for (_, c) in &mut cameras {
+                c.yfov = fov.to_radians();
+            }
+        }
         for (cam_name, camera) in &cameras {
             let sets = bench::record(&world, camera, &cfg);
             let counts: Vec<String> = sets.iter().map(|b| format!("{} {}", b.kind.name(), b.len())).collect();
             println!("{name} camera {cam_name} \"{}\": {}", camera.name, counts.join(", "));
-            let ms = bench::run(&name, cam_name, &world, &sets, &cfg, |m| {
+            let r = bench::run(&name, cam_name, &world, &sets, &cfg, rival.as_deref(), |m| {
                 println!(
                     "  {:<10} {:<28} {} thr {:>8.2} ms {:>7.2} Mrays/s  x{:.2}{}",
                     m.kind,
@@ -151,19 +257,36 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     m.median_ms,
                     m.mrays_per_s,
                     m.speedup,
-                    if m.identical { "" } else { "  RESULTS DIFFER FROM SINGLE" }
+                    if m.identical == Some(false) { "  RESULTS DIFFER FROM SINGLE" } else { "" }
                 );
             });
-            all.extend(ms);
+            all.measurements.extend(r.measurements);
+            all.ratios.extend(r.ratios);
+            all.agreement.extend(r.agreement);
+        }
+        if let Some(r) = &rival {
+            all.builds.extend(bench::time_builds(&world, &cfg.threads, 3, r.as_ref()));
         }
     }
-    println!("\n{}", bench::table(&all));
+    println!("\n{}", bench::table(&all.measurements));
+    if !all.ratios.is_empty() {
+        println!("raypack over Embree (above 1: raypack faster; medians of one interleaved run)\n");
+        println!("{}", bench::ratio_table(&all.ratios));
+    }
+    if !all.agreement.is_empty() {
+        println!("Agreement with raypack single (t within 1e-4 relative + 4 ulps of the origin)\n");
+        println!("{}", bench::agreement_table(&all.agreement));
+    }
+    if !all.builds.is_empty() {
+        println!("Build times (medians of 3, interleaved)\n");
+        println!("{}", bench::build_table(&all.builds));
+    }
     if let Some(out) = &args.json {
         let json = serde_json::to_string_pretty(&all)?;
         std::fs::write(out, json).with_context(|| format!("cannot write {}", out.display()))?;
         println!("wrote {}", out.display());
     }
-    if all.iter().any(|m| !m.identical) {
+    if all.measurements.iter().any(|m| m.identical == Some(false)) {
         bail!("some mode gave results different from single");
     }
     Ok(())

@@ -37,6 +37,7 @@ pub enum Command {
     /// Trace a ray set from a file (or write the renderer's rays to one).
     Raycast(raycast::RaycastArgs),
     /// Time every traversal mode on the rays the renderer traces.
+    #[command(after_help = bench::EMBREE_HELP)]
     Bench(bench::BenchArgs),
 }
 

@@ -4,14 +4,14 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{bail, Result};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use rayon::prelude::*;
 
 use raypack::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
 use raypack::accel::{Accel, Hit, Ray};
+use raypack::bench::{self, Kind};
 use raypack::rayfile::{self, Query, RayFile};
-use raypack::render::tiles::record_rays;
-use raypack::render::{Mode, RayKind};
+use raypack::render::{Mode, RayKind, World};
 
 use super::{CameraArgs, RenderOpts, SceneArgs};
 
@@ -34,29 +34,16 @@ pub struct RaycastArgs {
     /// Write the rays the renderer traces for `--kind` to this file instead.
     #[arg(long, requires = "kind")]
     pub write_rays: Option<PathBuf>,
+    /// Ray kind to write (`diffuse`: one cosine-weighted hemisphere ray per primary hit, fixed seed).
     #[arg(long, value_enum)]
-    pub kind: Option<KindArg>,
+    pub kind: Option<Kind>,
+    /// Trace (and record) geometry only: every material opaque, no alpha test.
+    #[arg(long)]
+    pub geometry_only: bool,
     #[command(flatten)]
     pub camera: CameraArgs,
     #[command(flatten)]
     pub opts: RenderOpts,
-}
-
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum KindArg {
-    Primary,
-    Shadow,
-    Reflection,
-}
-
-impl From<KindArg> for RayKind {
-    fn from(k: KindArg) -> RayKind {
-        match k {
-            KindArg::Primary => RayKind::Primary,
-            KindArg::Shadow => RayKind::Shadow,
-            KindArg::Reflection => RayKind::Secondary,
-        }
-    }
 }
 
 pub fn run(args: RaycastArgs) -> Result<()> {
@@ -70,16 +57,19 @@ pub fn run(args: RaycastArgs) -> Result<()> {
         bail!("--tile-size must be at least 1");
     }
     args.scene.with_pool(|| {
-        let (world, _) = args.scene.world()?;
+        let mut scene = args.scene.load()?;
+        if args.geometry_only {
+            bench::make_geometry_only(&mut scene);
+        }
+        let world = World::new(scene, &args.scene.build_settings());
         if let (Some(out), Some(kind)) = (&args.write_rays, args.kind) {
             let settings = args.opts.settings()?;
             let camera = args.camera.camera(&world.scene)?;
-            let kind = RayKind::from(kind);
-            let set = record_rays(&world, &camera, &settings, kind);
+            let set = bench::record_kind(&world, &camera, &settings, kind);
             let file = RayFile {
                 width: set.width,
                 height: set.height,
-                query: if kind == RayKind::Shadow { Query::Occluded } else { Query::Closest },
+                query: if kind.occlusion() { Query::Occluded } else { Query::Closest },
                 pixels: set.pixels,
                 rays: set.rays,
             };
