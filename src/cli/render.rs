@@ -24,6 +24,10 @@ pub struct RenderArgs {
     /// Exposure applied before tonemapping.
     #[arg(long, default_value_t = 1.0)]
     pub exposure: f32,
+    /// Render the frame this many times and report the one of median time
+    /// (the image is the same every time).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub repeat: u32,
     /// Also write the frame's breakdown (phase times, rays, settings, machine) as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -39,7 +43,9 @@ pub fn run(args: RenderArgs) -> Result<()> {
             log::info!("plan: {r}");
         }
         let mut frame = Frame::new(settings.width, settings.height);
-        let stats = render(&world, &camera, &settings, &mut frame);
+        let mut runs: Vec<_> = (0..args.repeat).map(|_| render(&world, &camera, &settings, &mut frame)).collect();
+        runs.sort_by_key(|s| s.wall);
+        let stats = runs.swap_remove(runs.len() / 2);
         frame.save_png(&args.out, args.exposure).with_context(|| format!("cannot write {}", args.out.display()))?;
         if let Some(path) = &args.json {
             let report = frame_report(&world, &camera.name, &settings, &stats);

@@ -6,6 +6,7 @@
 //! traces the shadow and secondary rays they spawn generation by generation,
 //! each batch with the traversal mode chosen for its ray kind.
 
+pub mod cone;
 pub mod frame;
 pub mod plan;
 pub mod settings;
@@ -18,6 +19,7 @@ use std::time::{Duration, Instant};
 use crate::accel::{Accel, BuildSettings};
 use crate::scene::Scene;
 
+pub use cone::Cone;
 pub use frame::Frame;
 pub use plan::RenderPlan;
 pub use settings::{DebugView, Mode, Modes, RayKind, RayOrder, RenderSettings};

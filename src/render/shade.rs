@@ -7,6 +7,7 @@ use crate::accel::triangle::T_ERROR;
 use crate::accel::{AccelInstance, Hit, Ray};
 use crate::scene::{Light, LightKind, Material, Scene};
 
+use super::cone::{self, Cone};
 use super::World;
 
 /// Everything shading needs about a hit, in world space. Both normals face
@@ -27,10 +28,18 @@ pub struct Surface {
     pub roughness: f32,
     pub emissive: Vec3,
     pub material: u32,
+    /// log2 of the texture footprint's side in uv units (see `cone::uv_lod`).
+    pub uv_lod: f32,
 }
 
-/// Interpolates the hit triangle's attributes and the material.
+/// Interpolates the hit triangle's attributes and the material, reading
+/// textures at their base level.
 pub fn surface(world: &World, ray: &Ray, hit: &Hit) -> Surface {
+    surface_in_cone(world, ray, hit, Cone::NONE)
+}
+
+/// Like [`surface`], with textures filtered over the footprint of the ray's `cone`.
+pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surface {
     let scene = &world.scene;
     let inst = &world.accel.instances[hit.instance as usize];
     let mesh = &scene.meshes[scene.instances[hit.instance as usize].mesh as usize];
@@ -78,9 +87,30 @@ pub fn surface(world: &World, ray: &Ray, hit: &Hit) -> Surface {
     let material = mesh.triangle_materials.get(prim).copied().unwrap_or(0);
     let fallback = Material::default();
     let m = scene.materials.get(material as usize).unwrap_or(&fallback);
+    let textured =
+        m.base_color_texture.is_some() || m.metallic_roughness_texture.is_some() || m.emissive_texture.is_some();
+    let uv_lod = if textured && cone.spread + cone.width > 0.0 && !mesh.uvs.is_empty() {
+        let [t0, t1, t2] = tri.map(|i| mesh.uvs[i]);
+        let uv_area = (t1 - t0).perp_dot(t2 - t0).abs();
+        let (e1, e2) = (p1 - p0, p2 - p0);
+        let world_area = if inst.identity {
+            e1.cross(e2).length()
+        } else {
+            let m = &inst.object_to_world;
+            m.transform_vector3(e1).cross(m.transform_vector3(e2)).length()
+        };
+        let len = ray.dir.length();
+        let cos = ng.dot(ray.dir) / (ng.length() * len);
+        cone::uv_lod(cone.width_at(hit.t * len), cos, uv_area, world_area)
+    } else {
+        f32::NEG_INFINITY
+    };
     let sample = |r: &Option<crate::scene::TextureRef>, srgb: bool| {
         r.as_ref()
-            .and_then(|t| scene.textures.get(t.texture as usize).map(|tex| tex.sample(t.uv(uv), srgb)))
+            .and_then(|t| {
+                let tex = scene.textures.get(t.texture as usize)?;
+                Some(tex.sample_lod(t.uv(uv), tex.lod(uv_lod + t.lod_bias()), srgb))
+            })
             .unwrap_or(Vec4::ONE)
     };
     let base_color = m.base_color * sample(&m.base_color_texture, true) * color;
@@ -96,6 +126,7 @@ pub fn surface(world: &World, ray: &Ray, hit: &Hit) -> Surface {
         roughness: (m.roughness * mr.y).clamp(0.0, 1.0),
         emissive: m.emissive * sample(&m.emissive_texture, true).truncate(),
         material,
+        uv_lod,
     }
 }
 

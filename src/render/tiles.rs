@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use glam::Vec3;
 use rayon::prelude::*;
 
+use super::cone::Cone;
 use super::plan::{is_possible_mirror, RenderPlan};
 use super::settings::{DebugView, RayKind, RenderSettings};
 use super::shade;
@@ -135,6 +136,8 @@ struct PathRay {
     pixel: u32,
     weight: Vec3,
     depth: u32,
+    /// The ray's cone, for the texture level of detail at its hit.
+    cone: Cone,
 }
 
 /// Per-thread buffers, reused across tiles and frames.
@@ -266,6 +269,7 @@ impl Ctx<'_> {
         let (w, h) = (self.settings.width as f32, self.settings.height as f32);
         let aspect = w / h;
         let [jx, jy] = self.settings.jitter;
+        let cone = Cone::primary(self.camera.yfov, self.settings.height);
         s.rays.clear();
         s.paths.clear();
         for y in 0..tile.h {
@@ -274,7 +278,7 @@ impl Ctx<'_> {
                 let py = (tile.y0 + y) as f32 + 0.5 + jy;
                 let dir = self.camera.ray_direction(2.0 * px / w - 1.0, 1.0 - 2.0 * py / h, aspect);
                 s.rays.push(Ray::new(self.camera.position, dir, 0.0, f32::INFINITY));
-                s.paths.push(PathRay { pixel: (y * tile.w + x) as u32, weight: Vec3::ONE, depth: 0 });
+                s.paths.push(PathRay { pixel: (y * tile.w + x) as u32, weight: Vec3::ONE, depth: 0, cone });
             }
         }
     }
@@ -290,7 +294,9 @@ impl Ctx<'_> {
             return;
         }
         let world = self.world;
-        let surf = shade::surface(world, ray, hit);
+        let distance = hit.t * ray.dir.length();
+        let surf = shade::surface_in_cone(world, ray, hit, path.cone);
+        let path = PathRay { cone: path.cone.continued(distance), ..path };
         match self.settings.debug_view {
             DebugView::Normals => {
                 s.color[px] = surf.shading_normal * 0.5 + Vec3::splat(0.5);
@@ -326,7 +332,7 @@ impl Ctx<'_> {
                 }
                 if self.plan.shadow_rays {
                     s.shadow_rays.push(Ray::new(origin, l, 0.0, dist));
-                    s.shadow_paths.push(PathRay { pixel: path.pixel, weight: contribution, depth: path.depth });
+                    s.shadow_paths.push(PathRay { weight: contribution, ..path });
                 } else {
                     s.color[px] += contribution;
                 }
@@ -365,7 +371,7 @@ impl Ctx<'_> {
             return;
         }
         s.next_rays.push(Ray::new(origin, dir, 0.0, f32::INFINITY));
-        s.next_paths.push(PathRay { pixel: path.pixel, weight, depth: path.depth + 1 });
+        s.next_paths.push(PathRay { weight, depth: path.depth + 1, ..path });
     }
 
     fn record(&self, kind: RayKind, index: u32, rays: &[Ray], paths: &[PathRay], tile: &Tile) {

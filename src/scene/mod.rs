@@ -8,6 +8,7 @@ pub mod camera;
 pub mod import;
 pub mod material;
 pub mod procedural;
+pub mod texture;
 
 use std::path::Path;
 
@@ -15,7 +16,8 @@ use glam::{Affine3A, Vec2, Vec3, Vec4};
 
 pub use camera::Camera;
 pub use import::{load, load_from_bytes, LoadError, LoadOptions};
-pub use material::{AlphaMode, Material, Sampler, Texture, TextureRef, UvTransform, Wrap};
+pub use material::{AlphaMode, Material, TextureRef, UvTransform};
+pub use texture::{MinFilter, Sampler, Texture, Wrap};
 
 use crate::accel::Aabb;
 
@@ -135,6 +137,20 @@ impl Scene {
     /// Triangles summed over meshes (what is stored).
     pub fn unique_triangle_count(&self) -> usize {
         self.meshes.iter().map(|m| m.triangles.len()).sum()
+    }
+
+    /// Builds every texture's mip-maps (in parallel), filtering those a
+    /// material samples as color (base color, emissive) in linear light.
+    pub fn build_mips(&mut self) {
+        let mut srgb = vec![false; self.textures.len()];
+        for m in &self.materials {
+            for t in [&m.base_color_texture, &m.emissive_texture].into_iter().flatten() {
+                if let Some(s) = srgb.get_mut(t.texture as usize) {
+                    *s = true;
+                }
+            }
+        }
+        texture::build_mips(&mut self.textures, &srgb);
     }
 
     /// A camera by index or by name.

@@ -147,6 +147,7 @@ pub fn default_scene() -> Scene {
         Vec3::Y,
         55f32.to_radians(),
     ));
+    scene.build_mips();
     scene
 }
 
@@ -165,11 +166,7 @@ fn checker_texture(size: u32, squares: u32) -> Texture {
             rgba8.extend_from_slice(&[c, c, c, 255]);
         }
     }
-    Texture {
-        name: "checker".into(),
-        image: Arc::new(Image { width: size, height: size, rgba8 }),
-        sampler: Sampler::default(),
-    }
+    Texture::new("checker".into(), Arc::new(Image { width: size, height: size, rgba8 }), Sampler::default())
 }
 
 /// A square grid in the xz plane centred at the origin, facing +y.

@@ -296,6 +296,8 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
         lights_from_file: false,
         warnings,
     };
+    report(opts, "building mip-maps");
+    scene.build_mips();
     if scene.lights.is_empty() {
         scene.add_default_lights();
     } else {

@@ -2,7 +2,8 @@
 //! behind the textures that materials use are read (from a buffer view or
 //! a URI, under the URI policy) on the loading thread, decoded in parallel
 //! with rayon under size limits, each image once and shared by `Arc`, and
-//! paired with their samplers' wrap modes and magnification filter.
+//! paired with their samplers' wrap modes and filters; the scene then
+//! builds their mip-maps (`Scene::build_mips`).
 
 use std::borrow::Cow;
 use std::sync::Arc;
@@ -11,7 +12,7 @@ use rayon::prelude::*;
 
 use super::{report, Ctx, FirstUse, R};
 use crate::panic::panic_message;
-use crate::scene::material::{Image, Sampler, Texture, Wrap};
+use crate::scene::material::{Image, MinFilter, Sampler, Texture, Wrap};
 
 /// Largest accepted image side, in pixels.
 const MAX_IMAGE_SIDE: u32 = 16384;
@@ -116,9 +117,17 @@ impl Ctx<'_> {
             wrap_s: wrap(s.wrap_s()),
             wrap_t: wrap(s.wrap_t()),
             nearest: s.mag_filter() == Some(gltf::texture::MagFilter::Nearest),
+            min_filter: match s.min_filter() {
+                Some(gltf::texture::MinFilter::Nearest) => MinFilter::Nearest,
+                Some(gltf::texture::MinFilter::Linear) => MinFilter::Linear,
+                Some(gltf::texture::MinFilter::NearestMipmapNearest) => MinFilter::NearestMipmapNearest,
+                Some(gltf::texture::MinFilter::LinearMipmapNearest) => MinFilter::LinearMipmapNearest,
+                Some(gltf::texture::MinFilter::NearestMipmapLinear) => MinFilter::NearestMipmapLinear,
+                Some(gltf::texture::MinFilter::LinearMipmapLinear) | None => MinFilter::LinearMipmapLinear,
+            },
         };
         let name = tex.name().or(tex.source().name()).map_or_else(|| format!("texture {t}"), str::to_string);
-        Texture { name, image, sampler }
+        Texture::new(name, image, sampler)
     }
 }
 

@@ -1,0 +1,489 @@
+//! Textures: decoded images with a glTF sampler, their mip-maps, and
+//! filtered sampling (nearest, bilinear, trilinear by level of detail).
+//!
+//! Texels stay in their 8-bit encoding (4 bytes a texel, cache-friendly);
+//! sRGB bytes are decoded by a 256-entry table, never by `powf` per sample.
+//! Mip levels are box-filtered in linear space and stored in the same
+//! encoding as the base image. Level 0 is the decoded image itself, which the
+//! any-hit alpha test reads (`sample_alpha`), so traversal never depends on
+//! a level of detail.
+
+use std::sync::{Arc, LazyLock};
+
+use glam::{Vec2, Vec4};
+use rayon::prelude::*;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wrap {
+    Repeat,
+    MirroredRepeat,
+    ClampToEdge,
+}
+
+/// The glTF minification filter (glTF 2.0, 5.26 "Sampler"; the OpenGL names).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MinFilter {
+    /// Base level, nearest texel.
+    Nearest,
+    /// Base level, bilinear.
+    Linear,
+    NearestMipmapNearest,
+    LinearMipmapNearest,
+    NearestMipmapLinear,
+    /// Trilinear; also what a sampler without `minFilter` gets.
+    #[default]
+    LinearMipmapLinear,
+}
+
+impl MinFilter {
+    /// (bilinear within a level, uses mip-maps, blends two levels)
+    fn parts(self) -> (bool, bool, bool) {
+        match self {
+            MinFilter::Nearest => (false, false, false),
+            MinFilter::Linear => (true, false, false),
+            MinFilter::NearestMipmapNearest => (false, true, false),
+            MinFilter::LinearMipmapNearest => (true, true, false),
+            MinFilter::NearestMipmapLinear => (false, true, true),
+            MinFilter::LinearMipmapLinear => (true, true, true),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Sampler {
+    pub wrap_s: Wrap,
+    pub wrap_t: Wrap,
+    /// Magnification filter is nearest (else bilinear).
+    pub nearest: bool,
+    pub min_filter: MinFilter,
+}
+
+impl Default for Sampler {
+    fn default() -> Self {
+        Sampler { wrap_s: Wrap::Repeat, wrap_t: Wrap::Repeat, nearest: false, min_filter: MinFilter::default() }
+    }
+}
+
+/// Decoded RGBA8 pixels, shared between textures that use the same image.
+#[derive(Debug, PartialEq)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    /// Row-major RGBA8, top row first (glTF uv (0,0) is the top-left corner).
+    pub rgba8: Vec<u8>,
+}
+
+/// Mip levels 1.. of an image (level 0 is the image), each half the size
+/// of the one before (rounded down, at least 1).
+#[derive(Debug, Default, PartialEq)]
+pub struct MipChain {
+    /// The levels were filtered as sRGB colors (else as linear data).
+    pub srgb: bool,
+    pub levels: Vec<Image>,
+}
+
+/// A glTF texture: an image plus a sampler. Raw bytes are kept; the user
+/// decides whether they are sRGB (colors) or linear (data) when sampling.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Texture {
+    pub name: String,
+    pub image: Arc<Image>,
+    pub sampler: Sampler,
+    /// Empty until [`build_mips`] (then sampling minifies through it).
+    pub mips: Arc<MipChain>,
+    /// 0.5 log2(width * height): added to a uv-space level of detail.
+    texel_lod: f32,
+}
+
+/// sRGB-encoded byte to linear float (IEC 61966-2-1), by table.
+#[inline]
+pub fn srgb_to_linear(c: u8) -> f32 {
+    SRGB_LUT[c as usize]
+}
+
+static SRGB_LUT: LazyLock<[f32; 256]> = LazyLock::new(|| {
+    let mut lut = [0.0; 256];
+    for (i, v) in lut.iter_mut().enumerate() {
+        let c = i as f32 / 255.0;
+        *v = if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) };
+    }
+    lut
+});
+
+/// Linear [0, 1] in 2^16 steps to the sRGB byte whose decoded value is
+/// nearest (the steps are finer than any byte's interval, so at most values
+/// within 2^-17 of a decision point round the other way); for mip levels.
+static SRGB_ENCODE: LazyLock<Vec<u8>> = LazyLock::new(|| {
+    let lut = &*SRGB_LUT;
+    let mid: Vec<f32> = (0..255).map(|i| 0.5 * (lut[i] + lut[i + 1])).collect();
+    (0..=u16::MAX).map(|i| mid.partition_point(|&m| m < i as f32 / 65535.0) as u8).collect()
+});
+
+/// Linear float to an sRGB byte by table (load time only).
+fn linear_to_srgb_byte(v: f32) -> u8 {
+    SRGB_ENCODE[(v.clamp(0.0, 1.0) * 65535.0 + 0.5) as usize]
+}
+
+#[inline]
+fn wrap(coord: i64, size: u32, mode: Wrap) -> u32 {
+    let n = size as i64;
+    if (0..n).contains(&coord) {
+        return coord as u32;
+    }
+    match mode {
+        Wrap::Repeat => coord.rem_euclid(n) as u32,
+        Wrap::ClampToEdge => coord.clamp(0, n - 1) as u32,
+        Wrap::MirroredRepeat => {
+            let m = coord.rem_euclid(2 * n);
+            (if m < n { m } else { 2 * n - 1 - m }) as u32
+        }
+    }
+}
+
+impl Image {
+    #[inline]
+    fn texel(&self, x: u32, y: u32) -> [u8; 4] {
+        let i = 4 * (y as usize * self.width as usize + x as usize);
+        let t = &self.rgba8[i..i + 4];
+        [t[0], t[1], t[2], t[3]]
+    }
+}
+
+/// A texel to linear float: RGB through `lut` (the sRGB table) if given.
+#[inline]
+fn decode_with(t: [u8; 4], lut: Option<&[f32; 256]>) -> Vec4 {
+    const INV: f32 = 1.0 / 255.0;
+    match lut {
+        Some(l) => Vec4::new(l[t[0] as usize], l[t[1] as usize], l[t[2] as usize], t[3] as f32 * INV),
+        None => Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, t[3] as f32) * INV,
+    }
+}
+
+fn decode(t: [u8; 4], srgb: bool) -> Vec4 {
+    decode_with(t, srgb.then_some(&*SRGB_LUT))
+}
+
+/// floor(x) as an integer, for |x| <= 1e9 (no libm call on baseline x86-64).
+#[inline]
+fn floor_i64(x: f32) -> i64 {
+    let i = x as i64;
+    i - ((i as f32) > x) as i64
+}
+
+/// Texel-space coordinates of `uv` on an image of `w` x `h`, finite and in
+/// a range where i64 conversion is exact, shifted so texel centres are integers.
+#[inline]
+fn texel_coords(uv: Vec2, w: u32, h: u32) -> (f32, f32) {
+    let uv = if uv.is_finite() { uv } else { Vec2::ZERO };
+    ((uv.x * w as f32).clamp(-1e9, 1e9) - 0.5, (uv.y * h as f32).clamp(-1e9, 1e9) - 0.5)
+}
+
+impl Texture {
+    /// A texture without mip-maps (see [`build_mips`]).
+    pub fn new(name: String, image: Arc<Image>, sampler: Sampler) -> Texture {
+        let texel_lod = 0.5 * ((image.width as f32) * (image.height as f32)).log2();
+        Texture { name, image, sampler, mips: Arc::default(), texel_lod }
+    }
+
+    fn level(&self, k: usize) -> &Image {
+        if k == 0 {
+            &self.image
+        } else {
+            &self.mips.levels[k - 1]
+        }
+    }
+
+    fn texel(&self, x: i64, y: i64) -> [u8; 4] {
+        let img = &*self.image;
+        img.texel(wrap(x, img.width, self.sampler.wrap_s), wrap(y, img.height, self.sampler.wrap_t))
+    }
+
+    /// Bilinear (or nearest) sample of the base level at `uv`; `srgb`
+    /// decodes RGB from sRGB. Filtering happens after decoding, in linear
+    /// space. Non-finite uv reads texel (0,0).
+    pub fn sample(&self, uv: Vec2, srgb: bool) -> Vec4 {
+        let decode = |t: [u8; 4]| {
+            let ch = |c: u8| if srgb { srgb_to_linear(c) } else { c as f32 / 255.0 };
+            Vec4::new(ch(t[0]), ch(t[1]), ch(t[2]), t[3] as f32 / 255.0)
+        };
+        let img = &*self.image;
+        let (x, y) = texel_coords(uv, img.width, img.height);
+        if self.sampler.nearest {
+            return decode(self.texel((x + 0.5).floor() as i64, (y + 0.5).floor() as i64));
+        }
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let (x0, y0) = (x0 as i64, y0 as i64);
+        let a = decode(self.texel(x0, y0));
+        let b = decode(self.texel(x0 + 1, y0));
+        let c = decode(self.texel(x0, y0 + 1));
+        let d = decode(self.texel(x0 + 1, y0 + 1));
+        a.lerp(b, fx).lerp(c.lerp(d, fx), fy)
+    }
+
+    /// Alpha only, bilinear on the base level, for the any-hit alpha test.
+    pub fn sample_alpha(&self, uv: Vec2) -> f32 {
+        self.sample(uv, false).w
+    }
+
+    /// The level of detail of this texture for a footprint whose
+    /// `uv_lod` = log2(footprint side in uv units) (see
+    /// `render::cone`): log2 of the footprint in base-level texels.
+    #[inline]
+    pub fn lod(&self, uv_lod: f32) -> f32 {
+        uv_lod + self.texel_lod
+    }
+
+    /// Filtered sample at level of detail `lod` (log2 of the footprint in
+    /// base-level texels; <= 0 magnifies): the sampler's magnification
+    /// filter on the base level, or its minification filter, trilinear by
+    /// default. Levels past the last clamp to it.
+    pub fn sample_lod(&self, uv: Vec2, lod: f32, srgb: bool) -> Vec4 {
+        // NaN (degenerate footprint) and magnification read the base level.
+        if !(lod > 0.0) {
+            return self.sample(uv, srgb);
+        }
+        let (bilinear, mipmapped, blend) = self.sampler.min_filter.parts();
+        let last = self.mips.levels.len();
+        if !mipmapped || last == 0 {
+            return self.filtered(0, uv, bilinear, srgb);
+        }
+        let lod = lod.min(last as f32);
+        if !blend {
+            return self.filtered((lod + 0.5) as usize, uv, bilinear, srgb);
+        }
+        let k = lod as usize;
+        let f = lod - k as f32;
+        let a = self.filtered(k, uv, bilinear, srgb);
+        if f == 0.0 || k == last {
+            return a;
+        }
+        a.lerp(self.filtered(k + 1, uv, bilinear, srgb), f)
+    }
+
+    /// Nearest or bilinear sample of level `k`.
+    #[inline]
+    fn filtered(&self, k: usize, uv: Vec2, bilinear: bool, srgb: bool) -> Vec4 {
+        let img = self.level(k);
+        let lut = srgb.then_some(&*SRGB_LUT);
+        let (ws, wt) = (self.sampler.wrap_s, self.sampler.wrap_t);
+        let (x, y) = texel_coords(uv, img.width, img.height);
+        if !bilinear {
+            let (x, y) = (floor_i64(x + 0.5), floor_i64(y + 0.5));
+            return decode_with(img.texel(wrap(x, img.width, ws), wrap(y, img.height, wt)), lut);
+        }
+        let (x0, y0) = (floor_i64(x), floor_i64(y));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let (xa, xb) = (wrap(x0, img.width, ws), wrap(x0 + 1, img.width, ws));
+        let (ya, yb) = (wrap(y0, img.height, wt), wrap(y0 + 1, img.height, wt));
+        let a = decode_with(img.texel(xa, ya), lut);
+        let b = decode_with(img.texel(xb, ya), lut);
+        let c = decode_with(img.texel(xa, yb), lut);
+        let d = decode_with(img.texel(xb, yb), lut);
+        a.lerp(b, fx).lerp(c.lerp(d, fx), fy)
+    }
+}
+
+/// Builds the mip chain of every texture (in parallel; an image shared by
+/// textures of the same encoding is filtered once). `srgb[i]` says texture
+/// `i` holds colors (filtered in linear light) rather than data.
+pub fn build_mips(textures: &mut [Texture], srgb: &[bool]) {
+    let mut jobs: Vec<(Arc<Image>, bool)> = Vec::new();
+    let mut slot = Vec::with_capacity(textures.len());
+    for (i, t) in textures.iter().enumerate() {
+        let key = (t.image.clone(), srgb.get(i).copied().unwrap_or(false));
+        let j = jobs.iter().position(|(im, s)| Arc::ptr_eq(im, &key.0) && *s == key.1).unwrap_or_else(|| {
+            jobs.push(key);
+            jobs.len() - 1
+        });
+        slot.push(j);
+    }
+    let chains: Vec<Arc<MipChain>> = jobs.par_iter().map(|(image, srgb)| Arc::new(mip_chain(image, *srgb))).collect();
+    for (t, j) in textures.iter_mut().zip(slot) {
+        t.mips = chains[j].clone();
+    }
+}
+
+/// Levels 1.. of `image`: each an exact box filter of the level before over
+/// its footprint (2x2 texels for even sides; fractional weights on odd
+/// sides, so no texel is dropped or counted twice), computed in linear
+/// float from the unquantised level before and then encoded to 8 bits.
+pub fn mip_chain(image: &Image, srgb: bool) -> MipChain {
+    let (mut w, mut h) = (image.width as usize, image.height as usize);
+    let mut cur: Vec<Vec4> = image.rgba8.chunks_exact(4).map(|t| decode([t[0], t[1], t[2], t[3]], srgb)).collect();
+    let mut levels = Vec::new();
+    while w > 1 || h > 1 {
+        let (nw, nh) = ((w / 2).max(1), (h / 2).max(1));
+        let (wx, wy) = (box_weights(w, nw), box_weights(h, nh));
+        // Horizontal pass (rows in parallel), then vertical.
+        let mut tmp = vec![Vec4::ZERO; nw * h];
+        tmp.par_chunks_mut(nw).enumerate().for_each(|(y, row)| {
+            for (x, out) in row.iter_mut().enumerate() {
+                *out = wx[x].iter().map(|&(i, f)| cur[y * w + i] * f).sum();
+            }
+        });
+        let mut next = vec![Vec4::ZERO; nw * nh];
+        next.par_chunks_mut(nw).enumerate().for_each(|(y, row)| {
+            for (x, out) in row.iter_mut().enumerate() {
+                *out = wy[y].iter().map(|&(j, f)| tmp[j * nw + x] * f).sum();
+            }
+        });
+        let rgba8 = next.iter().flat_map(|c| encode(*c, srgb)).collect();
+        levels.push(Image { width: nw as u32, height: nh as u32, rgba8 });
+        (cur, w, h) = (next, nw, nh);
+    }
+    MipChain { srgb, levels }
+}
+
+/// For each of `m` output texels over `n` input texels, the inputs its
+/// box [i n/m, (i+1) n/m) covers and their weights (summing to 1).
+fn box_weights(n: usize, m: usize) -> Vec<Vec<(usize, f32)>> {
+    let scale = n as f64 / m as f64;
+    (0..m)
+        .map(|i| {
+            let (lo, hi) = (i as f64 * scale, (i + 1) as f64 * scale);
+            (lo.floor() as usize..(hi.ceil() as usize).min(n))
+                .map(|j| {
+                    let cover = (hi.min(j as f64 + 1.0) - lo.max(j as f64)).max(0.0);
+                    (j, (cover / scale) as f32)
+                })
+                .filter(|&(_, f)| f > 0.0)
+                .collect()
+        })
+        .collect()
+}
+
+fn encode(c: Vec4, srgb: bool) -> [u8; 4] {
+    let lin = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+    if srgb {
+        [linear_to_srgb_byte(c.x), linear_to_srgb_byte(c.y), linear_to_srgb_byte(c.z), lin(c.w)]
+    } else {
+        [lin(c.x), lin(c.y), lin(c.z), lin(c.w)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tex(w: u32, h: u32, px: &[[u8; 4]], wrap: Wrap) -> Texture {
+        let sampler = Sampler { wrap_s: wrap, wrap_t: wrap, ..Sampler::default() };
+        Texture::new("t".into(), Arc::new(Image { width: w, height: h, rgba8: px.concat() }), sampler)
+    }
+
+    #[test]
+    fn wrap_modes() {
+        assert_eq!(wrap(-1, 4, Wrap::Repeat), 3);
+        assert_eq!(wrap(5, 4, Wrap::Repeat), 1);
+        assert_eq!(wrap(-1, 4, Wrap::ClampToEdge), 0);
+        assert_eq!(wrap(9, 4, Wrap::ClampToEdge), 3);
+        assert_eq!(wrap(4, 4, Wrap::MirroredRepeat), 3);
+        assert_eq!(wrap(-1, 4, Wrap::MirroredRepeat), 0);
+        assert_eq!(wrap(2, 4, Wrap::MirroredRepeat), 2);
+    }
+
+    #[test]
+    fn bilinear_midpoint_and_texel_centres() {
+        let t = tex(2, 1, &[[0, 0, 0, 0], [255, 255, 255, 255]], Wrap::ClampToEdge);
+        let centre0 = t.sample(Vec2::new(0.25, 0.5), false);
+        assert_eq!(centre0, Vec4::ZERO);
+        let mid = t.sample(Vec2::new(0.5, 0.5), false);
+        assert!((mid.x - 0.5).abs() < 1e-6 && (mid.w - 0.5).abs() < 1e-6);
+        assert_eq!(t.sample(Vec2::new(f32::NAN, 0.0), false), Vec4::ZERO);
+    }
+
+    #[test]
+    fn srgb_decode_endpoints_and_encode_round_trip() {
+        assert_eq!(srgb_to_linear(0), 0.0);
+        assert!((srgb_to_linear(255) - 1.0).abs() < 1e-6);
+        assert!((srgb_to_linear(188) - 0.5).abs() < 0.01);
+        for b in 0..=255u8 {
+            assert_eq!(linear_to_srgb_byte(srgb_to_linear(b)), b);
+        }
+    }
+
+    #[test]
+    fn box_filter_levels_of_an_even_image() {
+        // 4x2 linear data: level 1 is 2x1 of 2x2 averages, level 2 is 1x1.
+        let px = [[0, 0, 0, 0], [100, 0, 0, 0], [200, 0, 0, 0], [40, 0, 0, 0]];
+        let row2 = [[20, 0, 0, 0], [80, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]];
+        let img = Image { width: 4, height: 2, rgba8: [px, row2].concat().concat() };
+        let chain = mip_chain(&img, false);
+        assert_eq!(chain.levels.len(), 2);
+        assert_eq!((chain.levels[0].width, chain.levels[0].height), (2, 1));
+        assert_eq!(chain.levels[0].rgba8[0], 50); // (0 + 100 + 20 + 80) / 4
+        assert_eq!(chain.levels[0].rgba8[4], 60); // (200 + 40 + 0 + 0) / 4
+        assert_eq!((chain.levels[1].width, chain.levels[1].height), (1, 1));
+        assert_eq!(chain.levels[1].rgba8[0], 55);
+    }
+
+    #[test]
+    fn odd_sides_weigh_every_texel_by_its_coverage() {
+        // 3x1 -> 1x1: the exact mean of the three texels, not of two.
+        let img = Image { width: 3, height: 1, rgba8: [[30u8, 0, 0, 255], [60, 0, 0, 255], [240, 0, 0, 255]].concat() };
+        let chain = mip_chain(&img, false);
+        assert_eq!(chain.levels.len(), 1);
+        assert_eq!(chain.levels[0].rgba8[..4], [110, 0, 0, 255]);
+        // 5 -> 2: weights 1, 1, 0.5 | 0.5, 1, 1 (over 2.5 texels each).
+        let w = box_weights(5, 2);
+        assert_eq!(w[0], vec![(0, 0.4), (1, 0.4), (2, 0.2)]);
+        assert_eq!(w[1], vec![(2, 0.2), (3, 0.4), (4, 0.4)]);
+        // A 7x5 image reaches 1x1 through 3x2 and 1x1.
+        let big = Image { width: 7, height: 5, rgba8: vec![128; 7 * 5 * 4] };
+        let sizes: Vec<_> = mip_chain(&big, true).levels.iter().map(|l| (l.width, l.height)).collect();
+        assert_eq!(sizes, vec![(3, 2), (1, 1)]);
+    }
+
+    #[test]
+    fn srgb_levels_average_in_linear_light() {
+        // Black and white average to linear 0.5, which is sRGB 188, not 128.
+        let img = Image { width: 2, height: 1, rgba8: [[0u8, 0, 0, 255], [255, 255, 255, 255]].concat() };
+        assert_eq!(mip_chain(&img, true).levels[0].rgba8[..4], [188, 188, 188, 255]);
+        assert_eq!(mip_chain(&img, false).levels[0].rgba8[..4], [128, 128, 128, 255]);
+    }
+
+    #[test]
+    fn wrap_modes_apply_on_every_level() {
+        // 4x4 with a bright left column: level 1 (2x2) has it in its left texels.
+        let mut px = vec![[0u8, 0, 0, 255]; 16];
+        for y in 0..4 {
+            px[y * 4] = [255, 255, 255, 255];
+        }
+        for (wrap, right_edge) in [(Wrap::Repeat, 0.25), (Wrap::ClampToEdge, 0.0)] {
+            let mut t = tex(4, 4, &px, wrap);
+            build_mips(std::slice::from_mut(&mut t), &[false]);
+            // Just past the right edge of level 1: repeat blends in the
+            // left (bright) column, clamp stays at the dark right column.
+            let s = t.sample_lod(Vec2::new(0.999, 0.5), 1.0, false);
+            assert!((s.x - right_edge).abs() < 0.01, "{wrap:?}: {s}");
+        }
+    }
+
+    #[test]
+    fn lod_selects_levels_and_filters() {
+        // 8x8 with every level a flat, distinct value would need non-box
+        // data; use a checkerboard: level 0 alternates, level 1+ is grey.
+        let px: Vec<[u8; 4]> =
+            (0..64).map(|i| if (i % 8 + i / 8) % 2 == 0 { [255, 255, 255, 255] } else { [0, 0, 0, 255] }).collect();
+        let mut t = tex(8, 8, &px, Wrap::Repeat);
+        build_mips(std::slice::from_mut(&mut t), &[false]);
+        assert_eq!(t.mips.levels.len(), 3);
+        let centre = Vec2::splat(0.5 / 8.0);
+        assert_eq!(t.sample_lod(centre, 0.0, false).x, 1.0, "magnified: base texel");
+        assert!((t.sample_lod(centre, 1.0, false).x - 128.0 / 255.0).abs() < 1e-6);
+        // Halfway between levels 0 and 1: the blend of the two.
+        let half = t.sample_lod(centre, 0.5, false).x;
+        assert!((half - (1.0 + 128.0 / 255.0) / 2.0).abs() < 1e-6, "{half}");
+        // Past the last level: clamped to it; NaN and negative: base level.
+        assert_eq!(t.sample_lod(centre, 40.0, false), t.sample_lod(centre, 3.0, false));
+        assert_eq!(t.sample_lod(centre, f32::NAN, false), t.sample(centre, false));
+        // minFilter LINEAR ignores the mips; NEAREST_MIPMAP_NEAREST rounds the level.
+        t.sampler.min_filter = MinFilter::Linear;
+        assert_eq!(t.sample_lod(centre, 2.0, false), t.sample(centre, false));
+        t.sampler.min_filter = MinFilter::NearestMipmapNearest;
+        assert_eq!(t.sample_lod(centre, 0.4, false).x, 1.0);
+        assert!((t.sample_lod(centre, 0.6, false).x - 128.0 / 255.0).abs() < 1e-6);
+        // lod(): a footprint of one base texel is level 0.
+        assert_eq!(t.lod(-3.0), 0.0);
+    }
+}
