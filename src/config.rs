@@ -105,6 +105,7 @@ pub struct KeyBindings {
     pub toggle_overlay: Vec<Key>,
     pub frame_scene: Vec<Key>,
     pub next_camera: Vec<Key>,
+    pub copy_camera: Vec<Key>,
     pub open_file: Vec<Key>,
     pub quit: Vec<Key>,
 }
@@ -128,6 +129,8 @@ pub enum Action {
     ToggleOverlay,
     FrameScene,
     NextCamera,
+    /// Copy the camera as `--eye/--target/--up/--fov` (clipboard and log).
+    CopyCamera,
     OpenFile,
     Quit,
 }
@@ -152,6 +155,7 @@ impl KeyBindings {
             (Action::ToggleOverlay, &self.toggle_overlay),
             (Action::FrameScene, &self.frame_scene),
             (Action::NextCamera, &self.next_camera),
+            (Action::CopyCamera, &self.copy_camera),
             (Action::OpenFile, &self.open_file),
             (Action::Quit, &self.quit),
         ]

@@ -287,6 +287,38 @@ fn viewer_end_to_end() {
         v.wait_for(&format!("debug view -> {}", view.name()), Duration::from_secs(10));
     }
 
+    // Adaptive resolution (on by default): holding W flies, and the frame
+    // log shows frames traced below full scale; once the view is still it
+    // shows full scale again.
+    let scale_of = |line: &str| -> Option<f32> {
+        let rest = line.split("; scale ").nth(1)?;
+        rest.split(|c: char| !(c.is_ascii_digit() || c == '.')).next()?.parse().ok()
+    };
+    let frame_lines = |v: &Viewer, from: usize| -> Vec<f32> {
+        v.log.lock().unwrap()[from..].iter().filter(|l| l.contains("presented ")).filter_map(|l| scale_of(l)).collect()
+    };
+    xdotool(&display, &["windowfocus", &window]);
+    std::thread::sleep(Duration::from_millis(100));
+    let from = v.log.lock().unwrap().len();
+    xdotool(&display, &["keydown", "w"]);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !frame_lines(&v, from).iter().any(|&s| s < 0.99) {
+        assert!(Instant::now() < deadline, "no reduced scale while moving:\n{}", v.log_text());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    xdotool(&display, &["keyup", "w"]);
+    let from = v.log.lock().unwrap().len();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !frame_lines(&v, from).iter().any(|&s| s >= 0.99) {
+        assert!(Instant::now() < deadline, "no full scale once still:\n{}", v.log_text());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(v.has("input latency "), "{}", v.log_text());
+
+    // The camera as options (P): logged for `raypack render`.
+    key(&display, &window, &["p"]);
+    v.wait_for("camera: --eye ", Duration::from_secs(10));
+
     // Bad drops: each is refused with a message, and the viewer carries on.
     let empty = dir.join("empty.glb");
     std::fs::write(&empty, b"").unwrap();

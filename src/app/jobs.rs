@@ -6,16 +6,22 @@
 //! the present pass reads, sends everything back through a channel and wakes
 //! the event loop. The event loop picks the result up with [`Tracer::poll`]
 //! on its next turn, so it never waits on a frame.
+//!
+//! A job in flight can be cancelled ([`Tracer::cancel`]): the renderer checks
+//! the job's flag before every tile, and a cancelled job neither accumulates
+//! nor uploads, so the window keeps showing the last complete frame.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
+use std::time::Instant;
 
 use glam::Vec3;
 use half::slice::{HalfBitsSliceExt, HalfFloatSliceExt};
 
 use crate::panic::panic_message;
-use crate::render::{render, Frame, RenderSettings, RenderStats, World};
+use crate::render::{render_cancellable, Frame, RenderSettings, RenderStats, World};
 use crate::scene::Camera;
 
 /// Everything that decides a frame's image except the AA jitter: frames with
@@ -36,6 +42,10 @@ pub struct Job {
     pub jitter: [f32; 2],
     /// Add to the running average if the key matches (false: start over).
     pub accumulate: bool,
+    /// Traced at the adaptive scale while the view moves.
+    pub moving: bool,
+    /// The earliest input this frame is the first to show (for the latency).
+    pub input_at: Option<Instant>,
 }
 
 /// A finished job.
@@ -48,6 +58,18 @@ pub struct Done {
     pub outcome: Result<(), String>,
     pub width: u32,
     pub height: u32,
+    /// Given up before it was complete: nothing was uploaded.
+    pub cancelled: bool,
+    pub moving: bool,
+    pub input_at: Option<Instant>,
+}
+
+/// The job in flight, as the event loop sees it.
+pub struct InFlight {
+    pub key: ViewKey,
+    pub started: Instant,
+    pub moving: bool,
+    cancel: Arc<AtomicBool>,
 }
 
 /// Buffers that travel with the job and come back, so no frame allocates.
@@ -76,6 +98,7 @@ pub struct Tracer {
     wake: Arc<dyn Fn() + Send + Sync>,
     /// `None` while a job has them.
     buffers: Option<Buffers>,
+    in_flight: Option<InFlight>,
 }
 
 impl Tracer {
@@ -84,7 +107,15 @@ impl Tracer {
     pub fn new(threads: usize, wake: Arc<dyn Fn() + Send + Sync>) -> Result<Tracer, String> {
         let pool = build_pool(threads)?;
         let (tx, rx) = channel();
-        Ok(Tracer { threads: pool.current_num_threads(), pool, tx, rx, wake, buffers: Some(Buffers::default()) })
+        Ok(Tracer {
+            threads: pool.current_num_threads(),
+            pool,
+            tx,
+            rx,
+            wake,
+            buffers: Some(Buffers::default()),
+            in_flight: None,
+        })
     }
 
     pub fn threads(&self) -> usize {
@@ -103,33 +134,57 @@ impl Tracer {
         self.buffers.is_none()
     }
 
+    /// The job in flight, if any.
+    pub fn in_flight(&self) -> Option<&InFlight> {
+        self.in_flight.as_ref()
+    }
+
+    /// Asks the job in flight to stop; it comes back from `poll` with
+    /// `cancelled` set (unless it had already finished).
+    pub fn cancel(&self) {
+        if let Some(f) = &self.in_flight {
+            f.cancel.store(true, Ordering::Relaxed);
+        }
+    }
+
     /// Starts `job`; returns false (and does nothing) while another is in flight.
     pub fn submit(&mut self, job: Job) -> bool {
         let Some(mut buffers) = self.buffers.take() else { return false };
         let tx = self.tx.clone();
         let wake = self.wake.clone();
+        let cancel = Arc::new(AtomicBool::new(false));
+        self.in_flight = Some(InFlight {
+            key: job.key.clone(),
+            started: Instant::now(),
+            moving: job.moving,
+            cancel: cancel.clone(),
+        });
         self.pool.spawn(move || {
-            let Job { world, key, jitter, accumulate } = job;
+            let Job { world, key, jitter, accumulate, moving, input_at } = job;
             let mut settings = key.settings.clone();
             settings.jitter = jitter;
             let (w, h) = (settings.width, settings.height);
             let traced = catch_unwind(AssertUnwindSafe(|| {
                 buffers.frame.resize(w, h);
-                render(&world, &key.camera, &settings, &mut buffers.frame)
+                render_cancellable(&world, &key.camera, &settings, &mut buffers.frame, &cancel)
             }));
             let (stats, outcome) = match traced {
                 Ok(stats) => {
-                    buffers.add_sample(&key, accumulate);
-                    buffers.write_upload();
+                    // A torn frame is never accumulated or uploaded.
+                    if !stats.cancelled {
+                        buffers.add_sample(&key, accumulate);
+                        buffers.write_upload();
+                    }
                     (stats, Ok(()))
                 }
                 Err(panic) => (RenderStats::default(), Err(panic_message(panic.as_ref()))),
             };
+            let cancelled = stats.cancelled;
             // Let go of the world before reporting, so the window can take it
             // back exclusively (to change lights) as soon as it has the result.
             drop(world);
-            let samples = if outcome.is_ok() { buffers.samples } else { 0 };
-            let done = Done { key, stats, samples, outcome, width: w, height: h };
+            let samples = if outcome.is_ok() && !cancelled { buffers.samples } else { 0 };
+            let done = Done { key, stats, samples, outcome, width: w, height: h, cancelled, moving, input_at };
             // The receiver only goes away when the app shuts down.
             let _ = tx.send(Message { done, buffers });
             wake();
@@ -138,10 +193,11 @@ impl Tracer {
     }
 
     /// The finished frame, if any. `upload` receives its pixels (Rgba16Float
-    /// bytes, `8 * width * height`) unless the job panicked.
+    /// bytes, `8 * width * height`) unless the job panicked or was cancelled.
     pub fn poll(&mut self, upload: impl FnOnce(&Done, &[u8])) -> Option<Done> {
         let Message { done, buffers } = self.rx.try_recv().ok()?;
-        if done.outcome.is_ok() {
+        self.in_flight = None;
+        if done.outcome.is_ok() && !done.cancelled {
             upload(&done, bytemuck::cast_slice(&buffers.upload));
         }
         self.buffers = Some(buffers);
@@ -354,7 +410,14 @@ mod tests {
     fn job(world: &Arc<World>, world_id: u64, jitter: [f32; 2], accumulate: bool) -> Job {
         let camera = world.scene.cameras[0].clone();
         let settings = RenderSettings { width: 32, height: 18, ..Default::default() };
-        Job { world: world.clone(), key: ViewKey { world_id, camera, settings }, jitter, accumulate }
+        Job {
+            world: world.clone(),
+            key: ViewKey { world_id, camera, settings },
+            jitter,
+            accumulate,
+            moving: false,
+            input_at: None,
+        }
     }
 
     /// Waits for the job in flight; returns it and the uploaded bytes.
@@ -398,6 +461,48 @@ mod tests {
         assert_eq!(tracer.threads(), 1);
         assert!(tracer.submit(job(&world, 2, jitter(1), true)));
         assert_eq!(finish(&mut tracer).0.samples, 2);
+    }
+
+    #[test]
+    fn a_cancelled_frame_is_never_presented_and_the_last_complete_one_stays() {
+        let mut tracer = Tracer::new(2, Arc::new(|| {})).unwrap();
+        let world = small_world();
+        assert!(tracer.submit(job(&world, 1, [0.0, 0.0], false)));
+        let (_, first) = finish(&mut tracer);
+        let first = first.expect("a complete frame uploads");
+        // A big frame of another view, cancelled as soon as it starts: it
+        // stops within a tile, uploads nothing, and does not accumulate.
+        let mut big = job(&world, 2, [0.0, 0.0], true);
+        big.key.settings.width = 1920;
+        big.key.settings.height = 1080;
+        assert!(tracer.submit(big));
+        assert_eq!(tracer.in_flight().map(|f| f.key.world_id), Some(2));
+        tracer.cancel();
+        let (done, bytes) = finish(&mut tracer);
+        assert!(done.cancelled && done.stats.cancelled);
+        assert!(bytes.is_none(), "a cancelled frame must not reach the screen");
+        assert_eq!(done.samples, 0);
+        assert!(done.stats.rays[0] < 1920 * 1080, "it stopped early: {} primary rays", done.stats.rays[0]);
+        assert!(tracer.in_flight().is_none());
+        // The running average still holds the first view: a new sample of it accumulates onto it.
+        assert!(tracer.submit(job(&world, 1, jitter(1), true)));
+        let (done, bytes) = finish(&mut tracer);
+        assert_eq!(done.samples, 2);
+        assert_eq!(bytes.map(|b| b.len()), Some(first.len()));
+    }
+
+    #[test]
+    fn render_cancellable_stops_at_a_tile_boundary() {
+        let world = small_world();
+        let camera = world.scene.cameras[0].clone();
+        let settings = RenderSettings { width: 64, height: 32, ..Default::default() };
+        let mut f = Frame::new(64, 32);
+        let stats = render_cancellable(&world, &camera, &settings, &mut f, &AtomicBool::new(true));
+        assert!(stats.cancelled);
+        assert_eq!(stats.total_rays(), 0);
+        assert!(f.pixels.iter().all(|p| *p == Vec3::ZERO));
+        let stats = render_cancellable(&world, &camera, &settings, &mut f, &AtomicBool::new(false));
+        assert!(!stats.cancelled && stats.rays[0] == 64 * 32);
     }
 
     #[test]

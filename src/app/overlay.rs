@@ -14,7 +14,7 @@ use egui::{Color32, RichText, Ui};
 
 use crate::accel::AccelStats;
 use crate::config::{Action, KeyBindings, LightConfig, Upscale, ViewConfig};
-use crate::render::{DebugView, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World};
+use crate::render::{Breakdown, DebugView, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World};
 
 use super::loader::LoadStatus;
 
@@ -33,6 +33,8 @@ pub enum Command {
     OpenFile,
     FrameScene,
     SelectCamera(usize),
+    /// Copy the camera as `--eye/--target/--up/--fov` options.
+    CopyCamera,
     Quit,
 }
 
@@ -71,6 +73,10 @@ pub struct Facts<'a> {
     pub threads: usize,
     pub camera_speed: f32,
     pub keys: &'a KeyBindings,
+    /// Input to the first presented frame that shows it, last measured.
+    pub input_latency: Option<Duration>,
+    /// Main-thread time of the last redraw (egui and presentation).
+    pub present_ms: f64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -94,8 +100,21 @@ pub struct Perf {
     presented: VecDeque<Instant>,
     /// (seconds since start, Mrays/s)
     history: VecDeque<[f64; 2]>,
+    /// The last frames' phase times, oldest first.
+    breakdowns: VecDeque<Breakdown>,
     pub total_frames: u64,
 }
+
+/// How many frames the breakdown bars show.
+const BARS: usize = 60;
+/// The colors of trace, shade, generate, other and present in the bars.
+const PHASE_COLORS: [Color32; 5] = [
+    Color32::from_rgb(80, 140, 230),
+    Color32::from_rgb(230, 150, 60),
+    Color32::from_rgb(120, 200, 110),
+    Color32::from_rgb(150, 150, 150),
+    Color32::from_rgb(200, 90, 200),
+];
 
 /// How many Mrays/s samples the plot keeps.
 pub const HISTORY_LEN: usize = 300;
@@ -106,7 +125,13 @@ const IDLE_AFTER: Duration = Duration::from_secs(5);
 
 impl Perf {
     pub fn new(start: Instant) -> Perf {
-        Perf { start, presented: VecDeque::new(), history: VecDeque::with_capacity(HISTORY_LEN), total_frames: 0 }
+        Perf {
+            start,
+            presented: VecDeque::new(),
+            history: VecDeque::with_capacity(HISTORY_LEN),
+            breakdowns: VecDeque::with_capacity(BARS),
+            total_frames: 0,
+        }
     }
 
     /// Records a presented frame.
@@ -118,6 +143,10 @@ impl Perf {
             self.history.pop_front();
         }
         self.history.push_back([now.duration_since(self.start).as_secs_f64(), stats.mrays_per_s()]);
+        if self.breakdowns.len() == BARS {
+            self.breakdowns.pop_front();
+        }
+        self.breakdowns.push_back(stats.breakdown());
     }
 
     /// Drops frames older than the FPS window, but keeps the last two so slow
@@ -151,11 +180,13 @@ pub struct Overlay {
     notices: Vec<Notice>,
     next_notice: u64,
     pub perf: Perf,
+    /// The camera options last copied, shown under Camera.
+    pub copied: Option<String>,
 }
 
 impl Overlay {
     pub fn new(visible: bool, now: Instant) -> Overlay {
-        Overlay { visible, notices: Vec::new(), next_notice: 0, perf: Perf::new(now) }
+        Overlay { visible, notices: Vec::new(), next_notice: 0, perf: Perf::new(now), copied: None }
     }
 
     /// Adds a notice (an identical one still shown is not repeated); returns its id.
@@ -203,7 +234,8 @@ impl Overlay {
                         .show(ui, |ui| self.performance(ui, fps, facts));
                     egui::CollapsingHeader::new("Traversal").show(ui, |ui| traversal(ui, controls, facts));
                     egui::CollapsingHeader::new("Rendering").show(ui, |ui| rendering(ui, controls, facts));
-                    egui::CollapsingHeader::new("Camera").show(ui, |ui| camera(ui, facts, &mut commands));
+                    egui::CollapsingHeader::new("Camera")
+                        .show(ui, |ui| camera(ui, facts, self.copied.as_deref(), &mut commands));
                     egui::CollapsingHeader::new("Scene").show(ui, |ui| scene(ui, facts));
                     egui::CollapsingHeader::new("Keys").show(ui, |ui| keys(ui, facts.keys));
                 });
@@ -227,6 +259,10 @@ impl Overlay {
                 ui.menu_button("View", |ui| {
                     if ui.button("Frame scene").clicked() {
                         commands.push(Command::FrameScene);
+                    }
+                    if ui.button(format!("Copy camera as options ({})", facts.keys.label(Action::CopyCamera))).clicked()
+                    {
+                        commands.push(Command::CopyCamera);
                     }
                     if ui.button(format!("Hide overlay ({})", facts.keys.label(Action::ToggleOverlay))).clicked() {
                         self.visible = false;
@@ -332,6 +368,7 @@ impl Overlay {
             ui.end_row();
         });
         ui.weak("phase times are summed over threads");
+        self.breakdown_bars(ui, facts);
         let points: egui_plot::PlotPoints<'_> = self.perf.history().collect();
         egui_plot::Plot::new("mrays plot")
             .height(70.0)
@@ -343,6 +380,47 @@ impl Overlay {
             .allow_double_click_reset(false)
             .show_x(false)
             .show(ui, |plot| plot.line(egui_plot::Line::new("Mrays/s", points)));
+    }
+}
+
+impl Overlay {
+    /// The last frames as stacked bars (wall-clock shares of trace, shade,
+    /// generate, other, then the present pass), the latest on the right.
+    fn breakdown_bars(&self, ui: &mut Ui, facts: &Facts<'_>) {
+        let Some(last) = self.perf.breakdowns.back() else { return };
+        ui.label(format!(
+            "frame {:.1} ms = trace {:.1} + shade {:.1} + generate {:.1} + other {:.1}; present {:.1} ms",
+            last.frame_ms, last.trace_ms, last.shade_ms, last.generate_ms, last.other_ms, facts.present_ms
+        ));
+        ui.label(format!(
+            "scale {:.2} ({}×{}), input latency {}",
+            facts.scale,
+            facts.render_size[0],
+            facts.render_size[1],
+            facts.input_latency.map_or("–".into(), |d| format!("{:.0} ms", d.as_secs_f64() * 1e3))
+        ));
+        let (rect, _) = ui.allocate_exact_size(egui::vec2(ui.available_width().min(300.0), 60.0), egui::Sense::hover());
+        let painter = ui.painter_at(rect);
+        let parts = |b: &Breakdown| [b.trace_ms, b.shade_ms, b.generate_ms, b.other_ms, facts.present_ms];
+        let top = self.perf.breakdowns.iter().map(|b| parts(b).iter().sum::<f64>()).fold(1.0, f64::max);
+        let w = rect.width() / BARS as f32;
+        let skip = BARS - self.perf.breakdowns.len();
+        for (i, b) in self.perf.breakdowns.iter().enumerate() {
+            let x = rect.left() + (skip + i) as f32 * w;
+            let mut y = rect.bottom();
+            for (ms, color) in parts(b).into_iter().zip(PHASE_COLORS) {
+                let h = (ms / top) as f32 * rect.height();
+                let bar = egui::Rect::from_min_max(egui::pos2(x, y - h), egui::pos2(x + w * 0.85, y));
+                painter.rect_filled(bar, 0.0, color);
+                y -= h;
+            }
+        }
+        ui.horizontal_wrapped(|ui| {
+            for (name, color) in ["trace", "shade", "generate", "other", "present"].into_iter().zip(PHASE_COLORS) {
+                ui.colored_label(color, format!("■ {name}"));
+            }
+            ui.weak(format!("(top {top:.0} ms)"));
+        });
     }
 }
 
@@ -418,10 +496,16 @@ fn rendering(ui: &mut Ui, controls: &mut Controls, facts: &Facts<'_>) {
         });
 }
 
-fn camera(ui: &mut Ui, facts: &Facts<'_>, commands: &mut Vec<Command>) {
+fn camera(ui: &mut Ui, facts: &Facts<'_>, copied: Option<&str>, commands: &mut Vec<Command>) {
     ui.label(format!("speed {:.3} units/s (mouse wheel)", facts.camera_speed));
     if ui.button(format!("Frame scene ({})", facts.keys.label(Action::FrameScene))).clicked() {
         commands.push(Command::FrameScene);
+    }
+    if ui.button(format!("Copy as options ({})", facts.keys.label(Action::CopyCamera))).clicked() {
+        commands.push(Command::CopyCamera);
+    }
+    if let Some(text) = copied {
+        ui.weak(format!("copied: {text}"));
     }
     let cameras = &facts.world.scene.cameras;
     if cameras.is_empty() {

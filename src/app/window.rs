@@ -126,6 +126,19 @@ pub struct App {
     egui_repaint_at: Option<Instant>,
     pending_drops: Vec<PathBuf>,
     exiting: bool,
+    /// An input event (key press, mouse look) of this event-loop turn; it
+    /// becomes `pending_input` if the view changes with it.
+    input_candidate: Option<Instant>,
+    /// The earliest view-changing input that no submitted frame shows yet.
+    pending_input: Option<Instant>,
+    /// The input time of the frame in pixels' buffer waiting to be presented.
+    unpresented_input: Option<Instant>,
+    /// Input to first presented frame that shows it, last measured.
+    input_latency: Option<Duration>,
+    /// Frames given up because the view changed under them.
+    cancelled: u64,
+    /// Main-thread time of the last redraw.
+    last_redraw: Duration,
 }
 
 impl App {
@@ -184,7 +197,8 @@ impl App {
             loader,
             dialog: None,
             overlay,
-            last_motion: now,
+            // A view that has not moved yet is still: the first frames are at full scale.
+            last_motion: now.checked_sub(MOVING_GRACE).unwrap_or(now),
             shown: None,
             failed: None,
             stats: None,
@@ -192,6 +206,12 @@ impl App {
             presented: 0,
             last_log: (now, 0),
             redraw_time: (Duration::ZERO, 0),
+            input_candidate: None,
+            pending_input: None,
+            unpresented_input: None,
+            input_latency: None,
+            cancelled: 0,
+            last_redraw: Duration::ZERO,
             egui_repaint_at: None,
             pending_drops: Vec::new(),
             exiting: false,
@@ -307,14 +327,62 @@ impl App {
         ViewKey { world_id: self.current.id, camera: self.fly.camera().clone(), settings }
     }
 
+    fn moving(&self, now: Instant) -> bool {
+        now.duration_since(self.last_motion) < MOVING_GRACE
+    }
+
+    /// Cancels the frame in flight when it no longer shows what the window
+    /// wants: another world or other settings, or another camera unless it
+    /// is itself a (cheap, adaptive-scale) moving frame that is not yet
+    /// late. So a still frame or an accumulation sample never delays a
+    /// move, and while moving each frame still gets finished.
+    fn cancel_stale(&mut self, now: Instant) {
+        let Some(f) = self.tracer.in_flight() else { return };
+        let want = self.view_key(now);
+        let mut settings = f.key.settings.clone();
+        (settings.width, settings.height) = (want.settings.width, want.settings.height);
+        let late = now.duration_since(f.started).as_secs_f32() * 1e3 > 2.0 * self.controls.view.target_frame_ms;
+        let stale = f.key.world_id != want.world_id
+            || settings != want.settings
+            || (f.key.camera != want.camera && (!f.moving || late));
+        if stale {
+            self.tracer.cancel();
+        }
+    }
+
     /// Submits the next frame if the tracer is free and the view needs one.
     fn schedule(&mut self, now: Instant) {
-        if self.tracer.busy() || self.gfx.is_none() || self.exiting {
+        if self.gfx.is_none() || self.exiting {
+            return;
+        }
+        if self.tracer.busy() {
+            self.cancel_stale(now);
             return;
         }
         let key = self.view_key(now);
         let Some((jitter, accumulate)) = self.next_sample(&key).1 else { return };
-        self.tracer.submit(Job { world: self.current.world.clone(), key, jitter, accumulate });
+        let moving = self.controls.view.auto_scale && self.moving(now);
+        let input_at = self.pending_input.take();
+        self.tracer.submit(Job { world: self.current.world.clone(), key, jitter, accumulate, moving, input_at });
+    }
+
+    /// Notes an input event; it counts for the latency if the view changes this turn.
+    fn input_event(&mut self, at: Instant) {
+        self.input_candidate.get_or_insert(at);
+    }
+
+    /// The camera as options for `raypack render`/`bench`, so a view found by
+    /// flying can be rendered again.
+    fn camera_options(&self) -> String {
+        let c = self.fly.camera();
+        let v = |v: glam::Vec3| format!("{},{},{}", v.x, v.y, v.z);
+        format!(
+            "--eye {} --target {} --up {} --fov {}",
+            v(c.position),
+            v(c.position + c.forward),
+            v(c.up),
+            c.yfov.to_degrees()
+        )
     }
 
     /// Picks up a finished frame and puts it into pixels' buffer.
@@ -341,6 +409,15 @@ impl App {
             dst[..n].copy_from_slice(&bytes[..n]);
         });
         let Some(done) = done else { return };
+        if done.cancelled {
+            // Its input still waits for a frame that shows it.
+            if let Some(t) = done.input_at {
+                self.pending_input = Some(self.pending_input.map_or(t, |p| p.min(t)));
+            }
+            self.cancelled += 1;
+            log::debug!("frame cancelled ({}x{}): the view changed", done.width, done.height);
+            return;
+        }
         if done.key.world_id != current {
             return;
         }
@@ -367,6 +444,11 @@ impl App {
                 self.stats = Some(done.stats);
                 self.failed = None;
                 self.unpresented = true;
+                // Several frames may arrive between redraws: keep the earliest input.
+                self.unpresented_input = match (self.unpresented_input, done.input_at) {
+                    (Some(a), Some(b)) => Some(a.min(b)),
+                    (a, b) => a.or(b),
+                };
                 if let Some(g) = &self.gfx {
                     g.window.request_redraw();
                 }
@@ -534,7 +616,11 @@ impl App {
         if motion_key != self.motion_key {
             self.motion_key = motion_key;
             self.last_motion = now;
+            if let Some(t) = self.input_candidate {
+                self.pending_input.get_or_insert(t);
+            }
         }
+        self.input_candidate = None;
     }
 
     fn request_redraw(&self) {
@@ -556,6 +642,9 @@ impl App {
                     | Action::Down
                     | Action::Fast
             );
+            if pressed && !repeat {
+                self.input_event(Instant::now());
+            }
             if held {
                 if pressed {
                     self.input.held.insert(action);
@@ -586,6 +675,7 @@ impl App {
                     }
                 }
                 Action::OpenFile => self.command(event_loop, Command::OpenFile),
+                Action::CopyCamera => self.command(event_loop, Command::CopyCamera),
                 Action::Quit => self.command(event_loop, Command::Quit),
                 _ => {}
             }
@@ -616,6 +706,15 @@ impl App {
                     self.fly.set_camera(c.clone());
                     self.current.camera_index = Some(i);
                 }
+            }
+            Command::CopyCamera => {
+                let text = self.camera_options();
+                log::info!("camera: {text}");
+                if let Some(g) = &self.gfx {
+                    g.egui_ctx.copy_text(text.clone());
+                    g.window.request_redraw();
+                }
+                self.overlay.copied = Some(text);
             }
             Command::Quit => self.quit(event_loop),
         }
@@ -672,7 +771,21 @@ impl App {
         let window_size = self.window_size();
         let refinement = self.refinement();
         let scale = self.scale(now);
-        let App { gfx, overlay, controls, current, plan, stats, tracer, loader, fly, config, .. } = self;
+        let App {
+            gfx,
+            overlay,
+            controls,
+            current,
+            plan,
+            stats,
+            tracer,
+            loader,
+            fly,
+            config,
+            input_latency,
+            last_redraw,
+            ..
+        } = self;
         let Some(gfx) = gfx.as_mut() else { return };
         let size = gfx.window.inner_size();
         if size.width == 0 || size.height == 0 {
@@ -692,6 +805,8 @@ impl App {
             threads: tracer.threads(),
             camera_speed: fly.speed(),
             keys: &config.keys,
+            input_latency: *input_latency,
+            present_ms: last_redraw.as_secs_f64() * 1e3,
         };
         let input = gfx.egui_state.take_egui_input(&gfx.window);
         let mut commands = Vec::new();
@@ -727,7 +842,8 @@ impl App {
             .map(|v| v.repaint_delay)
             .filter(|d| *d < Duration::from_secs(1))
             .map(|d| now + d);
-        self.redraw_time.0 += now.elapsed();
+        self.last_redraw = now.elapsed();
+        self.redraw_time.0 += self.last_redraw;
         self.redraw_time.1 += 1;
         if self.unpresented {
             self.unpresented = false;
@@ -740,6 +856,9 @@ impl App {
 
     fn frame_presented(&mut self, event_loop: &ActiveEventLoop, now: Instant) {
         self.presented += 1;
+        if let Some(t) = self.unpresented_input.take() {
+            self.input_latency = Some(now.duration_since(t));
+        }
         let Some(stats) = &self.stats else { return };
         let [w, h] = self.gfx.as_ref().map_or([0, 0], |g| g.buffer_size);
         if self.presented == 1 {
@@ -748,18 +867,33 @@ impl App {
             let frames = self.presented - self.last_log.1;
             let fps = frames as f64 / now.duration_since(self.last_log.0).as_secs_f64();
             let (busy, redraws) = self.redraw_time;
+            let b = stats.breakdown();
             log::info!(
-                "presented {} frames ({fps:.1} fps): {w}x{h}, trace {:.1} ms/frame, {:.2} Mrays/s, redraw {:.1} ms; {}",
+                "presented {} frames ({fps:.1} fps): {w}x{h}, trace {:.1} ms/frame, {:.2} Mrays/s, redraw {:.1} ms; {}; \
+                 scale {:.2}{}; split: trace {:.1}, shade {:.1}, generate {:.1}, other {:.1} ms; input latency {}; \
+                 {} frames cancelled",
                 self.presented,
-                stats.wall.as_secs_f64() * 1e3,
+                b.frame_ms,
                 stats.mrays_per_s(),
                 busy.as_secs_f64() * 1e3 / f64::from(redraws.max(1)),
-                overlay::refinement_text(self.refinement())
+                overlay::refinement_text(self.refinement()),
+                // The presented frame's scale (the window may differ by rounding).
+                w as f32 / self.window_size()[0].max(1) as f32,
+                if self.controls.view.auto_scale { " (adaptive)" } else { "" },
+                b.trace_ms,
+                b.shade_ms,
+                b.generate_ms,
+                b.other_ms,
+                self.input_latency.map_or("-".into(), |d| format!("{:.0} ms", d.as_secs_f64() * 1e3)),
+                self.cancelled
             );
             self.last_log = (now, self.presented);
             self.redraw_time = (Duration::ZERO, 0);
         }
-        if self.frames_limit.is_some_and(|n| self.presented >= n) {
+        // `--frames N` ends on a full-resolution frame (the screenshot's), so
+        // frames traced at the adaptive scale do not count towards the end.
+        let full = render_size(self.window_size(), self.controls.view.resolution_scale) == [w, h];
+        if self.frames_limit.is_some_and(|n| self.presented >= n) && full {
             self.quit(event_loop);
         }
     }
@@ -822,6 +956,7 @@ impl ApplicationHandler<Wake> for App {
             }
             WindowEvent::CursorMoved { position, .. } => {
                 if self.input.looking {
+                    self.input_event(Instant::now());
                     if let Some(last) = self.input.cursor {
                         self.fly.look((position.x - last.x) as f32, (position.y - last.y) as f32);
                     }

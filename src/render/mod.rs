@@ -24,7 +24,7 @@ pub use frame::Frame;
 pub use plan::RenderPlan;
 pub use settings::{DebugView, Mode, Modes, RayKind, RayOrder, RenderSettings};
 pub use stats::{Breakdown, RenderStats};
-pub use tiles::render;
+pub use tiles::{render, render_cancellable};
 
 /// A scene ready to render: the scene and its two-level BVH.
 pub struct World {

@@ -23,6 +23,8 @@ pub struct RenderStats {
     pub triangle_tests: u64,
     pub wall: Duration,
     pub threads: usize,
+    /// The frame was given up before every tile was traced (`render_cancellable`).
+    pub cancelled: bool,
 }
 
 impl RenderStats {
@@ -54,6 +56,7 @@ impl RenderStats {
         self.shade_time += o.shade_time;
         self.node_visits += o.node_visits;
         self.triangle_tests += o.triangle_tests;
+        self.cancelled |= o.cancelled;
     }
 
     /// The frame split into wall-clock shares: each phase's per-thread sum

@@ -3,6 +3,7 @@
 //! spawn are traced batch by batch (a small wavefront per tile).
 
 use std::cell::RefCell;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -24,7 +25,21 @@ const MIN_WEIGHT: f32 = 1e-3;
 /// Renders one frame into `frame` (resized to the settings) on the current
 /// rayon pool.
 pub fn render(world: &World, camera: &Camera, settings: &RenderSettings, frame: &mut Frame) -> RenderStats {
-    render_recording(world, camera, settings, frame, None)
+    render_recording(world, camera, settings, frame, None, None)
+}
+
+/// Like [`render`], but gives up when `cancel` is set: every band of tiles
+/// checks it before each tile, so the frame stops within one tile's time.
+/// A cancelled frame (`RenderStats::cancelled`) is incomplete and must not
+/// be shown.
+pub fn render_cancellable(
+    world: &World,
+    camera: &Camera,
+    settings: &RenderSettings,
+    frame: &mut Frame,
+    cancel: &AtomicBool,
+) -> RenderStats {
+    render_recording(world, camera, settings, frame, None, Some(cancel))
 }
 
 /// Rays of one kind as the renderer traced them, in tile order, with the
@@ -42,7 +57,7 @@ pub struct RaySet {
 pub fn record_rays(world: &World, camera: &Camera, settings: &RenderSettings, kind: RayKind) -> RaySet {
     let sink = Mutex::new(Vec::new());
     let mut frame = Frame::new(settings.width, settings.height);
-    render_recording(world, camera, settings, &mut frame, Some((kind, &sink)));
+    render_recording(world, camera, settings, &mut frame, Some((kind, &sink)), None);
     let mut tiles = sink.into_inner().unwrap_or_else(|e| e.into_inner());
     tiles.sort_by_key(|(tile, _, _)| *tile);
     let mut set = RaySet { width: settings.width, height: settings.height, ..Default::default() };
@@ -61,6 +76,7 @@ fn render_recording(
     settings: &RenderSettings,
     frame: &mut Frame,
     sink: Sink,
+    cancel: Option<&AtomicBool>,
 ) -> RenderStats {
     let start = Instant::now();
     frame.resize(settings.width, settings.height);
@@ -81,6 +97,10 @@ fn render_recording(
                     let mut stats = RenderStats::default();
                     let rows = pixels.len() / w;
                     for tx in (0..w).step_by(ts) {
+                        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                            stats.cancelled = true;
+                            break;
+                        }
                         let tile = Tile { x0: tx, y0: band * ts, w: ts.min(w - tx), h: rows };
                         let index = (band * w.div_ceil(ts) + tx / ts) as u32;
                         ctx.render_tile(&tile, index, pixels, &mut scratch, &mut stats);
