@@ -100,6 +100,10 @@ fn compare(scene: Scene, expect_flattened: bool) {
                 .find(|a| a.kind == b.kind.name() && a.rival == format!("embree {name}"))
                 .unwrap_or_else(|| panic!("{what}: no agreement in the report"));
             assert_eq!((a.rays, a.rays - (a.fraction * a.rays as f64).round() as usize), (b.len(), bad), "{what}");
+            eprintln!(
+                "{what}: {bad} disagree ({:?} edge, {:?} f32 resolution, {} unexplained)",
+                a.edge, a.resolution, a.unexplained
+            );
         }
         let r = report.ratios.iter().find(|r| r.kind == b.kind.name()).expect("a ratio per kind");
         assert!(r.best_ratio > 0.0 && r.single_ratio > 0.0 && r.rival_best.starts_with("embree "));

@@ -23,6 +23,7 @@ pub mod embree;
 
 use std::time::{Duration, Instant};
 
+use glam::Vec3;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -143,6 +144,7 @@ pub trait Rival: Sync {
     /// "embree".
     fn name(&self) -> &str;
     /// Its modes, e.g. "single", "packet16"; `mode` below indexes these.
+    /// The first is its single-ray mode (the `single / single` ratio).
     fn modes(&self) -> Vec<String>;
     /// Closest hits of one batch; `tile_width` as in `TraceHint::tile_width`.
     fn closest(&self, mode: usize, rays: &[Ray], tile_width: u32, hits: &mut [Hit]);
@@ -333,6 +335,16 @@ pub struct Agreement {
     /// those with the same instance and triangle (None for occlusion).
     pub t_agree: Option<usize>,
     pub same_primitive: Option<usize>,
+    /// Disagreeing rays (closest hits) that one tracer hit on a triangle's
+    /// edge (a barycentric below [`EDGE`]) and the other missed or hit
+    /// another triangle: a ray through a shared edge, which a watertight
+    /// test (raypack's) never lets through and Embree's non-robust one can.
+    pub edge: Option<usize>,
+    /// Disagreeing rays that hit the same triangle with t within
+    /// [`t_resolution`]: what f32 can resolve for that ray and triangle.
+    pub resolution: Option<usize>,
+    /// Disagreeing rays that are neither.
+    pub unexplained: usize,
     /// Agreeing rays (hit/miss, and t when both hit) over all rays.
     pub fraction: f64,
     /// Largest |t difference| / tolerance over rays both hit.
@@ -348,7 +360,34 @@ pub fn t_tolerance(ray: &Ray, t: f32) -> f32 {
     1e-4 * t.abs() + 4.0 * ulp / ray.dir.length()
 }
 
-fn agreement(rays: &[Ray], ours: &Answer, theirs: &Answer) -> Agreement {
+/// A barycentric coordinate below this puts a hit on the triangle's edge.
+pub const EDGE: f32 = 1e-4;
+
+/// The t difference f32 cannot resolve between two tracers' hits of one
+/// triangle: [`t_tolerance`]'s relative part, plus 32 ulps of the largest
+/// coordinate among the ray's origin and the triangle's vertices (a
+/// ray/triangle test's t is a quotient of products of coordinate
+/// differences, each rounded at that scale) divided by |n . d| for the
+/// triangle's unit normal n (a plane distance becomes t over it: grazing
+/// rays). 32 covers the worst seen on Sponza (about 22) with margin.
+pub fn t_resolution(ray: &Ray, t: f32, triangle: [Vec3; 3]) -> f32 {
+    let m = triangle.iter().map(|v| v.abs().max_element()).fold(ray.origin.abs().max_element(), f32::max);
+    let ulp = m.next_up() - m;
+    let cos = (triangle[1] - triangle[0]).cross(triangle[2] - triangle[0]).normalize_or_zero().dot(ray.dir).abs();
+    1e-4 * t.abs() + 32.0 * ulp / cos
+}
+
+/// The world-space vertices of the triangle `hit` hit.
+fn hit_triangle(scene: &Scene, hit: &Hit) -> [Vec3; 3] {
+    let inst = &scene.instances[hit.instance as usize];
+    scene.meshes[inst.mesh as usize].triangle(hit.primitive as usize).map(|p| inst.transform.transform_point3(p))
+}
+
+fn on_edge(h: &Hit) -> bool {
+    h.is_hit() && h.u.min(h.v).min(1.0 - h.u - h.v) < EDGE
+}
+
+fn agreement(scene: &Scene, rays: &[Ray], ours: &Answer, theirs: &Answer) -> Agreement {
     let mut a = Agreement {
         scene: String::new(),
         camera: String::new(),
@@ -361,14 +400,26 @@ fn agreement(rays: &[Ray], ours: &Answer, theirs: &Answer) -> Agreement {
         both_hit: 0,
         t_agree: None,
         same_primitive: None,
+        edge: None,
+        resolution: None,
+        unexplained: 0,
         fraction: 1.0,
         worst_t_over_tolerance: 0.0,
     };
     let mut agree = 0;
     match (ours, theirs) {
         (Answer::Closest(o), Answer::Closest(t)) => {
-            let (mut t_agree, mut same) = (0, 0);
+            let (mut t_agree, mut same, mut edge, mut resolution) = (0, 0, 0, 0);
             for ((r, x), y) in rays.iter().zip(o).zip(t) {
+                let explain = |edge: &mut usize, resolution: &mut usize, unexplained: &mut usize| {
+                    if x.key() == y.key() && (x.t - y.t).abs() <= t_resolution(r, x.t, hit_triangle(scene, x)) {
+                        *resolution += 1;
+                    } else if x.key() != y.key() && (on_edge(x) || on_edge(y)) {
+                        *edge += 1;
+                    } else {
+                        *unexplained += 1;
+                    }
+                };
                 match (x.is_hit(), y.is_hit()) {
                     (true, true) => {
                         a.hit_miss_agree += 1;
@@ -379,6 +430,8 @@ fn agreement(rays: &[Ray], ours: &Answer, theirs: &Answer) -> Agreement {
                         if (x.t - y.t).abs() <= tol {
                             t_agree += 1;
                             agree += 1;
+                        } else {
+                            explain(&mut edge, &mut resolution, &mut a.unexplained);
                         }
                         if (x.instance, x.primitive) == (y.instance, y.primitive) {
                             same += 1;
@@ -388,17 +441,30 @@ fn agreement(rays: &[Ray], ours: &Answer, theirs: &Answer) -> Agreement {
                         a.hit_miss_agree += 1;
                         agree += 1;
                     }
-                    (true, false) => a.raypack_only += 1,
-                    (false, true) => a.rival_only += 1,
+                    (true, false) => {
+                        a.raypack_only += 1;
+                        explain(&mut edge, &mut resolution, &mut a.unexplained);
+                    }
+                    (false, true) => {
+                        a.rival_only += 1;
+                        explain(&mut edge, &mut resolution, &mut a.unexplained);
+                    }
                 }
             }
             (a.t_agree, a.same_primitive) = (Some(t_agree), Some(same));
+            (a.edge, a.resolution) = (Some(edge), Some(resolution));
         }
         (Answer::Occluded(o), Answer::Occluded(t)) => {
             for (&x, &y) in o.iter().zip(t) {
                 match (x, y) {
-                    (true, false) => a.raypack_only += 1,
-                    (false, true) => a.rival_only += 1,
+                    (true, false) => {
+                        a.raypack_only += 1;
+                        a.unexplained += 1;
+                    }
+                    (false, true) => {
+                        a.rival_only += 1;
+                        a.unexplained += 1;
+                    }
                     _ => {
                         a.hit_miss_agree += 1;
                         agree += 1;
@@ -541,7 +607,7 @@ pub fn run(
                 for &t in &tracers[1..] {
                     pass(world, rival, t, b, &mut scratch);
                     if let (Tracer::Rival(_), 0) = (t, ti) {
-                        let mut a = agreement(&b.rays, &reference, &scratch);
+                        let mut a = agreement(&world.scene, &b.rays, &reference, &scratch);
                         (a.scene, a.camera, a.kind, a.rival) = (scene.into(), camera.into(), b.kind.name(), label(t));
                         report.agreement.push(a);
                     }
@@ -723,13 +789,13 @@ pub fn ratio_table(rs: &[Ratio]) -> String {
 /// The agreement as a Markdown table.
 pub fn agreement_table(a: &[Agreement]) -> String {
     let mut s = String::from(
-        "| scene | camera | kind | against | rays | hit/miss agree | raypack only | rival only | both hit | t within tol. | same triangle | worst dt/tol | agreement |\n\
-         |---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| scene | camera | kind | against | rays | hit/miss agree | raypack only | rival only | both hit | t within tol. | same triangle | worst dt/tol | agreement | edge | f32 resolution | unexplained |\n\
+         |---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     let opt = |v: Option<usize>| v.map_or("-".to_string(), |v| v.to_string());
     for g in a {
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.4}% |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.3} | {:.4}% | {} | {} | {} |\n",
             g.scene,
             g.camera,
             g.kind,
@@ -742,7 +808,10 @@ pub fn agreement_table(a: &[Agreement]) -> String {
             opt(g.t_agree),
             opt(g.same_primitive),
             g.worst_t_over_tolerance,
-            g.fraction * 100.0
+            g.fraction * 100.0,
+            opt(g.edge),
+            opt(g.resolution),
+            g.unexplained
         );
     }
     s
@@ -761,7 +830,6 @@ pub fn build_table(b: &[BuildTime]) -> String {
 mod tests {
     use super::*;
     use crate::scene::procedural::default_scene;
-    use glam::Vec3;
 
     #[test]
     fn geometry_only_turns_the_alpha_test_off() {
@@ -778,5 +846,18 @@ mod tests {
         // ulp(1024) = 2^-13, 4 of them over |dir| = 2.
         assert_eq!(t_tolerance(&r, 0.0), 4.0 * 2f32.powi(-13) / 2.0);
         assert_eq!(t_tolerance(&r, 10.0), 1e-4 * 10.0 + 2f32.powi(-12));
+    }
+
+    #[test]
+    fn resolution_grows_as_rays_graze() {
+        let tri = [Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 0.0, 1.0)];
+        let head_on = Ray::new(Vec3::new(0.2, 1.0, 0.2), Vec3::NEG_Y, 0.0, f32::INFINITY);
+        let grazing = Ray::new(Vec3::new(0.2, 1.0, 0.2), Vec3::new(1.0, -0.01, 0.0).normalize(), 0.0, f32::INFINITY);
+        // 32 ulps of 1 (the largest coordinate) over |n . d|.
+        assert_eq!(t_resolution(&head_on, 0.0, tri), 32.0 * f32::EPSILON);
+        let r = t_resolution(&grazing, 0.0, tri);
+        assert!((r / (32.0 * f32::EPSILON / grazing.dir.y.abs()) - 1.0).abs() < 1e-5, "{r}");
+        assert!(on_edge(&Hit { t: 1.0, instance: 0, primitive: 0, u: 0.5, v: 0.5 }));
+        assert!(!on_edge(&Hit { t: 1.0, instance: 0, primitive: 0, u: 0.3, v: 0.3 }));
     }
 }
