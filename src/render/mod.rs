@@ -32,6 +32,8 @@ pub struct World {
     pub accel: Accel,
     /// Wall time of `Accel::build` (all BLASes and the TLAS).
     pub build_time: Duration,
+    /// Per-instance terms of the spawn-offset error bound (shade::position_error).
+    pub instance_errors: Vec<shade::InstanceError>,
 }
 
 impl World {
@@ -39,6 +41,8 @@ impl World {
     pub fn new(scene: Scene, build: &BuildSettings) -> World {
         let start = Instant::now();
         let accel = Accel::build(&scene, build);
-        World { scene, accel, build_time: start.elapsed() }
+        let build_time = start.elapsed();
+        let instance_errors = accel.instances.iter().map(shade::InstanceError::new).collect();
+        World { scene, accel, build_time, instance_errors }
     }
 }

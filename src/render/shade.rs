@@ -52,7 +52,15 @@ pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surfa
     // Wächter & Binder 2019), then to world.
     let object_position = p0 * w + p1 * u + p2 * v;
     let position = inst.object_to_world.transform_point3(object_position);
-    let position_error = position_error(inst, [p0, p1, p2], [w, u, v], object_position, position);
+    let fresh;
+    let errors = match world.instance_errors.get(hit.instance as usize) {
+        Some(e) => e,
+        None => {
+            fresh = InstanceError::new(inst);
+            &fresh
+        }
+    };
+    let position_error = position_error(errors, [p0, p1, p2], [w, u, v], object_position, position);
     let mut ng = inst.normal_to_world((p1 - p0).cross(p2 - p0));
     let mut ns = if mesh.normals.is_empty() {
         ng
@@ -272,26 +280,64 @@ fn gamma64(n: f64) -> f64 {
 ///   plus |M| times the object error) and the spawned ray's trip back to
 ///   object space (`to_object`: gamma(4) (|W||p| + |w|) mapped by |M|, plus
 ///   the residuals of the rounded inverse, |M W - I| |p| + |M w + T|).
-fn position_error(inst: &AccelInstance, v: [Vec3; 3], b: [f32; 3], object: Vec3, world: Vec3) -> Vec3 {
+fn position_error(inst: &InstanceError, v: [Vec3; 3], b: [f32; 3], object: Vec3, world: Vec3) -> Vec3 {
     let (v, object) = (v.map(|p| p.as_dvec3()), object.as_dvec3());
     let abs_sum: DVec3 = (0..3).map(|i| (v[i] * b[i] as f64).abs()).sum();
     let extent = (0..3).map(|i| (v[i] - object).abs().max_element()).fold(0.0, f64::max);
     let object_error = abs_sum * gamma64(7.0) + DVec3::splat(extent * 1.75 * T_ERROR as f64);
-    if inst.identity {
+    let Some(i) = inst.terms.as_ref() else {
         return (object_error * 2.0).as_vec3();
-    }
-    let (m, w) = (inst.object_to_world.matrix3.as_dmat3(), inst.world_to_object.matrix3.as_dmat3());
-    let (t, wt) = (
-        Vec3::from(inst.object_to_world.translation).as_dvec3(),
-        Vec3::from(inst.world_to_object.translation).as_dvec3(),
-    );
-    let (ma, wa, p) = (m.abs(), w.abs(), world.as_dvec3().abs());
-    let e = (ma * object.abs() + t.abs()) * gamma64(3.0)
-        + ma * object_error * (1.0 + gamma64(3.0))
-        + (m * w - DMat3::IDENTITY).abs() * p
-        + (m * wt + t).abs()
-        + ma * (wa * p + wt.abs()) * gamma64(4.0);
+    };
+    let p = world.as_dvec3().abs();
+    let e = (i.ma * object.abs() + i.t_abs) * gamma64(3.0)
+        + i.ma * object_error * (1.0 + gamma64(3.0))
+        + i.residual * p
+        + i.residual_t
+        + i.ma * (i.wa * p + i.wt_abs) * gamma64(4.0);
     (e * 2.0).as_vec3()
+}
+
+/// The per-instance terms of `position_error`, computed once per world
+/// (the same f64 values, so the bound is unchanged bit for bit).
+#[derive(Clone, Debug)]
+pub struct InstanceError {
+    /// None for an identity instance.
+    terms: Option<InstanceTerms>,
+}
+
+#[derive(Clone, Debug)]
+struct InstanceTerms {
+    /// |M|, |W| (object to world, world to object).
+    ma: DMat3,
+    wa: DMat3,
+    /// |T|, |w|: the translations.
+    t_abs: DVec3,
+    wt_abs: DVec3,
+    /// |M W - I| and |M w + T|: the residuals of the rounded inverse.
+    residual: DMat3,
+    residual_t: DVec3,
+}
+
+impl InstanceError {
+    pub fn new(inst: &AccelInstance) -> InstanceError {
+        if inst.identity {
+            return InstanceError { terms: None };
+        }
+        let (m, w) = (inst.object_to_world.matrix3.as_dmat3(), inst.world_to_object.matrix3.as_dmat3());
+        let (t, wt) = (
+            Vec3::from(inst.object_to_world.translation).as_dvec3(),
+            Vec3::from(inst.world_to_object.translation).as_dvec3(),
+        );
+        let terms = InstanceTerms {
+            ma: m.abs(),
+            wa: w.abs(),
+            t_abs: t.abs(),
+            wt_abs: wt.abs(),
+            residual: (m * w - DMat3::IDENTITY).abs(),
+            residual_t: (m * wt + t).abs(),
+        };
+        InstanceError { terms: Some(terms) }
+    }
 }
 
 /// Background seen by rays that leave the scene: a sky gradient.

@@ -290,13 +290,14 @@ impl Ctx<'_> {
         let aspect = w / h;
         let [jx, jy] = self.settings.jitter;
         let cone = Cone::primary(self.camera.yfov, self.settings.height);
+        let basis = self.camera.ray_basis(aspect);
         s.rays.clear();
         s.paths.clear();
         for y in 0..tile.h {
             for x in 0..tile.w {
                 let px = (tile.x0 + x) as f32 + 0.5 + jx;
                 let py = (tile.y0 + y) as f32 + 0.5 + jy;
-                let dir = self.camera.ray_direction(2.0 * px / w - 1.0, 1.0 - 2.0 * py / h, aspect);
+                let dir = basis.direction(2.0 * px / w - 1.0, 1.0 - 2.0 * py / h);
                 s.rays.push(Ray::new(self.camera.position, dir, 0.0, f32::INFINITY));
                 s.paths.push(PathRay { pixel: (y * tile.w + x) as u32, weight: Vec3::ONE, depth: 0, cone });
             }

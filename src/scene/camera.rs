@@ -52,8 +52,32 @@ impl Camera {
     /// (sx, sy) of the image plane, both in [-1, 1] with +sy up.
     #[inline]
     pub fn ray_direction(&self, sx: f32, sy: f32, aspect: f32) -> Vec3 {
+        self.ray_basis(aspect).direction(sx, sy)
+    }
+
+    /// What every primary ray of a frame shares (the tangent and the basis),
+    /// computed once per frame instead of once per pixel.
+    pub fn ray_basis(&self, aspect: f32) -> RayBasis {
         let h = (0.5 * self.yfov).tan();
-        (self.forward + self.right() * (sx * h * aspect) + self.up * (sy * h)).normalize()
+        RayBasis { forward: self.forward, right: self.right(), up: self.up, h, aspect }
+    }
+}
+
+/// A camera's image-plane basis for one frame (see [`Camera::ray_basis`]).
+#[derive(Clone, Copy, Debug)]
+pub struct RayBasis {
+    forward: Vec3,
+    right: Vec3,
+    up: Vec3,
+    h: f32,
+    aspect: f32,
+}
+
+impl RayBasis {
+    /// The same direction as `Camera::ray_direction`, bit for bit.
+    #[inline]
+    pub fn direction(&self, sx: f32, sy: f32) -> Vec3 {
+        (self.forward + self.right * (sx * self.h * self.aspect) + self.up * (sy * self.h)).normalize()
     }
 }
 

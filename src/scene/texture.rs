@@ -150,12 +150,12 @@ impl Image {
 }
 
 /// A texel to linear float: RGB through `lut` (the sRGB table) if given.
+/// Divides (not multiplies by 1/255) so it equals `Texture::sample` bit for bit.
 #[inline]
 fn decode_with(t: [u8; 4], lut: Option<&[f32; 256]>) -> Vec4 {
-    const INV: f32 = 1.0 / 255.0;
     match lut {
-        Some(l) => Vec4::new(l[t[0] as usize], l[t[1] as usize], l[t[2] as usize], t[3] as f32 * INV),
-        None => Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, t[3] as f32) * INV,
+        Some(l) => Vec4::new(l[t[0] as usize], l[t[1] as usize], l[t[2] as usize], t[3] as f32 / 255.0),
+        None => Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, t[3] as f32) / 255.0,
     }
 }
 
@@ -239,33 +239,34 @@ impl Texture {
     /// filter on the base level, or its minification filter, trilinear by
     /// default. Levels past the last clamp to it.
     pub fn sample_lod(&self, uv: Vec2, lod: f32, srgb: bool) -> Vec4 {
-        // NaN (degenerate footprint) and magnification read the base level.
+        let lut = srgb.then_some(&*SRGB_LUT);
+        // NaN (degenerate footprint) and magnification read the base level
+        // with the magnification filter (the same values as `sample`).
         if !(lod > 0.0) {
-            return self.sample(uv, srgb);
+            return self.filtered(0, uv, !self.sampler.nearest, lut);
         }
         let (bilinear, mipmapped, blend) = self.sampler.min_filter.parts();
         let last = self.mips.levels.len();
         if !mipmapped || last == 0 {
-            return self.filtered(0, uv, bilinear, srgb);
+            return self.filtered(0, uv, bilinear, lut);
         }
         let lod = lod.min(last as f32);
         if !blend {
-            return self.filtered((lod + 0.5) as usize, uv, bilinear, srgb);
+            return self.filtered((lod + 0.5) as usize, uv, bilinear, lut);
         }
         let k = lod as usize;
         let f = lod - k as f32;
-        let a = self.filtered(k, uv, bilinear, srgb);
+        let a = self.filtered(k, uv, bilinear, lut);
         if f == 0.0 || k == last {
             return a;
         }
-        a.lerp(self.filtered(k + 1, uv, bilinear, srgb), f)
+        a.lerp(self.filtered(k + 1, uv, bilinear, lut), f)
     }
 
     /// Nearest or bilinear sample of level `k`.
     #[inline]
-    fn filtered(&self, k: usize, uv: Vec2, bilinear: bool, srgb: bool) -> Vec4 {
+    fn filtered(&self, k: usize, uv: Vec2, bilinear: bool, lut: Option<&[f32; 256]>) -> Vec4 {
         let img = self.level(k);
-        let lut = srgb.then_some(&*SRGB_LUT);
         let (ws, wt) = (self.sampler.wrap_s, self.sampler.wrap_t);
         let (x, y) = texel_coords(uv, img.width, img.height);
         if !bilinear {
@@ -274,12 +275,20 @@ impl Texture {
         }
         let (x0, y0) = (floor_i64(x), floor_i64(y));
         let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let (xa, xb) = (wrap(x0, img.width, ws), wrap(x0 + 1, img.width, ws));
-        let (ya, yb) = (wrap(y0, img.height, wt), wrap(y0 + 1, img.height, wt));
-        let a = decode_with(img.texel(xa, ya), lut);
-        let b = decode_with(img.texel(xb, ya), lut);
-        let c = decode_with(img.texel(xa, yb), lut);
-        let d = decode_with(img.texel(xb, yb), lut);
+        let (w, h) = (img.width as i64, img.height as i64);
+        let [a, b, c, d] = if x0 >= 0 && y0 >= 0 && x0 + 1 < w && y0 + 1 < h {
+            // Inside the image: two adjacent texels from each of two rows.
+            let i = 4 * (y0 as usize * img.width as usize + x0 as usize);
+            let row = 4 * img.width as usize;
+            let (top, bottom) = (&img.rgba8[i..i + 8], &img.rgba8[i + row..i + row + 8]);
+            let t = |r: &[u8], k: usize| [r[k], r[k + 1], r[k + 2], r[k + 3]];
+            [t(top, 0), t(top, 4), t(bottom, 0), t(bottom, 4)]
+        } else {
+            let (xa, xb) = (wrap(x0, img.width, ws), wrap(x0 + 1, img.width, ws));
+            let (ya, yb) = (wrap(y0, img.height, wt), wrap(y0 + 1, img.height, wt));
+            [img.texel(xa, ya), img.texel(xb, ya), img.texel(xa, yb), img.texel(xb, yb)]
+        };
+        let [a, b, c, d] = [a, b, c, d].map(|t| decode_with(t, lut));
         a.lerp(b, fx).lerp(c.lerp(d, fx), fy)
     }
 }
@@ -483,6 +492,13 @@ mod tests {
         t.sampler.min_filter = MinFilter::NearestMipmapNearest;
         assert_eq!(t.sample_lod(centre, 0.4, false).x, 1.0);
         assert!((t.sample_lod(centre, 0.6, false).x - 128.0 / 255.0).abs() < 1e-6);
+        // Magnified sampling is `sample` bit for bit, inside and across the edges.
+        t.sampler.min_filter = MinFilter::LinearMipmapLinear;
+        for i in 0..50 {
+            let uv = Vec2::new(i as f32 * 0.0731 - 1.3, 0.9 - i as f32 * 0.047);
+            assert_eq!(t.sample_lod(uv, -1.0, true), t.sample(uv, true), "{uv}");
+            assert_eq!(t.sample_lod(uv, 0.0, false), t.sample(uv, false), "{uv}");
+        }
         // lod(): a footprint of one base texel is level 0.
         assert_eq!(t.lod(-3.0), 0.0);
     }
