@@ -24,6 +24,7 @@ pub mod bench;
 pub mod config;
 pub mod panic;
 pub mod rayfile;
+pub mod reference;
 pub mod render;
 pub mod scene;
 pub mod simd;

@@ -1,0 +1,627 @@
+//! An independent f64 reference for ray queries against a [`Scene`]:
+//! the geometric truth the BVH traversal is tested against.
+//!
+//! Written apart from the production code on purpose: it shares no helper
+//! with `accel` (no `RayPre`, no instance transform, no triangle test, no
+//! alpha test, no tie-break code), so a bug there cannot appear on both
+//! sides of a comparison. It reads only scene data: vertices, transforms,
+//! materials and the texture sampler (for alpha).
+//!
+//! - Instances: `object_to_world` is widened to f64 and inverted in f64; the
+//!   ray is mapped to object space without renormalising the direction, so
+//!   t means the same in both spaces.
+//! - Triangles: [`intersect::candidate`] (Möller-Trumbore in f64).
+//! - Ties: the smaller t, then the smaller instance, then the smaller
+//!   primitive (the documented rule of every traversal mode).
+//! - Doubt: each answer says whether an f32 intersector could rightly give
+//!   another one (a hit within its error of an edge, of tmin/tmax, of
+//!   another hit's t, or of the alpha cutoff): see [`Judged`].
+//!
+//! [`Reference`] is a brute force over every triangle of every instance;
+//! [`Judge`] accumulates candidates so that a faster search (an f64 BVH)
+//! can feed it the same way.
+
+pub mod intersect;
+
+use glam::{DAffine3, DMat3, DVec3, Vec2};
+
+use crate::accel::Ray;
+use crate::scene::Scene;
+pub use intersect::{candidate, Candidate, InputError, Ray64};
+
+/// An answer of the reference: the exact hit and how sure an f32 test is
+/// to find the same.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RefHit {
+    pub t: f64,
+    /// Index into `Scene::instances`.
+    pub instance: u32,
+    /// Index into the mesh's `triangles`.
+    pub primitive: u32,
+    /// Weights of the triangle's vertices 0, 1, 2.
+    pub bary: [f64; 3],
+    /// See [`Candidate`].
+    pub bary_err: [f64; 3],
+    pub weight_err: [f64; 3],
+    pub t_err: f64,
+    /// Every f32 test within the error bounds reports this triangle as hit
+    /// (weights, interval and alpha test alike).
+    pub sure: bool,
+}
+
+impl RefHit {
+    /// The tie-break key: instance, then primitive.
+    pub fn key(&self) -> (u32, u32) {
+        (self.instance, self.primitive)
+    }
+
+    /// Whether this hit comes before `o` by the tie rule.
+    fn before(&self, o: &RefHit) -> bool {
+        self.t < o.t || (self.t == o.t && self.key() < o.key())
+    }
+}
+
+/// Why an f32 intersector could rightly disagree with the reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Doubt {
+    /// A triangle at or before the winner (or the winner) is hit within
+    /// the f32 error of one of its edges.
+    Edge,
+    /// The winner's t is within its f32 error of tmin or tmax.
+    Interval,
+    /// Another hit's t is within the f32 errors of the winner's.
+    Tie,
+    /// A hit at or before the winner passes the alpha test by less than
+    /// the f32 error of its alpha.
+    Alpha,
+}
+
+/// A closest-hit query answered with its doubts.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Judged {
+    pub hit: Option<RefHit>,
+    /// Empty: every f32 test within the bounds gives `hit`.
+    pub doubts: Vec<Doubt>,
+    /// Every triangle an f32 test could report as the closest hit (the
+    /// winner included), for checking answers to doubtful rays.
+    pub possible: Vec<RefHit>,
+    /// No triangle is surely hit: an f32 test may report a miss.
+    pub miss_possible: bool,
+    /// Triangles missed by more than [`EDGE_ON`] of their size that the
+    /// bounds would allow, left out of `possible`.
+    pub edge_on: usize,
+}
+
+impl Judged {
+    pub fn is_certain(&self) -> bool {
+        self.doubts.is_empty()
+    }
+
+    /// Whether an f32 test may answer `hit` (`None`: a miss) with distance
+    /// `t`: one of the possible triangles, at its t within the error bound.
+    pub fn allows(&self, hit: Option<((u32, u32), f32)>) -> bool {
+        match hit {
+            None => self.miss_possible,
+            Some((key, t)) => self.possible.iter().any(|p| p.key() == key && (t as f64 - p.t).abs() <= p.t_err),
+        }
+    }
+}
+
+/// The alpha test's verdict on a candidate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AlphaVerdict {
+    Pass,
+    Fail,
+    /// Passes or fails by less than the f32 error of the alpha.
+    Unsure {
+        pass: bool,
+    },
+}
+
+/// A triangle the ray misses by more than this share of its size (some
+/// weight below -EDGE_ON) is left out of the possible answers, and
+/// counted. Only a triangle seen within the f32 error of edge-on can be
+/// "possible" that far out: the worst-case bound then lets an f32 test hit
+/// the sliver anywhere along its axis, but only with every rounding at its
+/// extreme and in concert, and on scenes of 10^5 triangles nearly every
+/// ray has such a sliver somewhere. An answer that is one of them is a
+/// far-off false hit the comparison should report, so they stay misses.
+pub const EDGE_ON: f64 = 0.5;
+
+/// Most triangles one ray may be reported to hit (a ray through Sponza
+/// crosses ~100 surfaces); more means the error bounds are broken.
+pub const MAX_CANDIDATES: usize = 4096;
+
+/// Collects the candidates of one closest-hit query (over any number of
+/// instances and triangles, in any order) and judges the result.
+pub struct Judge {
+    ray: Ray64,
+    edge_on: usize,
+    /// Exact hits and candidates an f32 test could report, with whether
+    /// each is an exact hit.
+    seen: Vec<(RefHit, bool)>,
+}
+
+impl Judge {
+    /// A query for `ray` (world space: its tmin/tmax are used as they are).
+    pub fn new(ray: Ray64) -> Judge {
+        Judge { ray, edge_on: 0, seen: Vec::new() }
+    }
+
+    /// Offers triangle `primitive` of `instance`, given as its candidate
+    /// (in any space that keeps t) and its alpha verdict.
+    pub fn offer(
+        &mut self,
+        instance: u32,
+        primitive: u32,
+        c: &Candidate,
+        alpha: impl FnOnce(&Candidate) -> AlphaVerdict,
+    ) {
+        let (tmin, tmax) = (self.ray.tmin, self.ray.tmax);
+        if !c.may_hit(tmin, tmax) {
+            return;
+        }
+        if !c.is_hit(tmin, tmax) && c.bary.iter().any(|&b| b < -EDGE_ON) {
+            // Missed by half the triangle or more: see EDGE_ON.
+            self.edge_on += 1;
+            return;
+        }
+        let (pass, alpha_sure) = match alpha(c) {
+            AlphaVerdict::Pass => (true, true),
+            AlphaVerdict::Fail => return,
+            AlphaVerdict::Unsure { pass } => (pass, false),
+        };
+        let hit = RefHit {
+            t: c.t,
+            instance,
+            primitive,
+            bary: c.bary,
+            bary_err: c.bary_err,
+            weight_err: c.weight_err,
+            t_err: c.t_err,
+            sure: alpha_sure && c.surely_hits(tmin, tmax),
+        };
+        self.seen.push((hit, pass && c.is_hit(tmin, tmax)));
+        // Error bounds this loose would make every comparison vacuous.
+        assert!(self.seen.len() <= MAX_CANDIDATES, "reference: over {MAX_CANDIDATES} possible hits for {:?}", self.ray);
+    }
+
+    /// The exact winner, the doubts about it, and the possible answers.
+    pub fn finish(self) -> Judged {
+        let (tmin, tmax) = (self.ray.tmin, self.ray.tmax);
+        let first = |keep: &dyn Fn(&(RefHit, bool)) -> bool| {
+            let mut best: Option<RefHit> = None;
+            for s in self.seen.iter().filter(|s| keep(s)) {
+                if best.is_none_or(|b| s.0.before(&b)) {
+                    best = Some(s.0);
+                }
+            }
+            best
+        };
+        let best = first(&|s| s.1);
+        // An f32 test may skip anything before the first sure hit, never
+        // that one: what it can answer lies within that hit's reach.
+        let first_sure = first(&|s| s.0.sure);
+        let reach = first_sure.map_or(f64::INFINITY, |b| b.t + b.t_err);
+        let possible: Vec<RefHit> = self.seen.iter().map(|(h, _)| *h).filter(|h| h.t - h.t_err <= reach).collect();
+        let mut doubts = Vec::new();
+        let mut add = |d: Doubt| {
+            if !doubts.contains(&d) {
+                doubts.push(d);
+            }
+        };
+        let as_candidate = |h: &RefHit| Candidate {
+            t: h.t,
+            bary: h.bary,
+            bary_err: h.bary_err,
+            weight_err: h.weight_err,
+            t_err: h.t_err,
+        };
+        if let Some(b) = &best {
+            let c = as_candidate(b);
+            if b.t - b.t_err <= tmin || b.t + b.t_err >= tmax {
+                add(Doubt::Interval);
+            }
+            if !c.edges_sure() {
+                add(Doubt::Edge);
+            } else if !b.sure && c.surely_hits(tmin, tmax) {
+                add(Doubt::Alpha);
+            }
+        }
+        for h in &possible {
+            if best.is_some_and(|b| b.key() == h.key()) {
+                continue;
+            }
+            let c = as_candidate(h);
+            if !c.edges_sure() {
+                add(Doubt::Edge);
+            } else if !c.surely_hits(tmin, tmax) {
+                add(Doubt::Interval);
+            } else if !h.sure {
+                add(Doubt::Alpha);
+            } else {
+                add(Doubt::Tie);
+            }
+        }
+        doubts.sort_unstable();
+        Judged { hit: best, doubts, possible, miss_possible: first_sure.is_none(), edge_on: self.edge_on }
+    }
+}
+
+/// One instance as the reference traces it.
+#[derive(Clone, Debug)]
+struct RefInstance {
+    index: u32,
+    mesh: u32,
+    identity: bool,
+    world_to_object: DAffine3,
+    /// What an f32 object-space ray can be off by, per unit of the world
+    /// origin's and direction's magnitude, and a constant (see `input_error`).
+    per_origin: f64,
+    constant: f64,
+    per_dir: f64,
+}
+
+/// The instance transform as f64, and whether an f32 renderer could use it:
+/// every entry finite, determinant finite and non-zero.
+fn widen(m: &glam::Affine3A) -> (DAffine3, bool) {
+    let m3 = DMat3::from_cols(m.matrix3.x_axis.as_dvec3(), m.matrix3.y_axis.as_dvec3(), m.matrix3.z_axis.as_dvec3());
+    let a = DAffine3 { matrix3: m3, translation: m.translation.as_dvec3() };
+    let det = m3.determinant();
+    let ok = m3.is_finite() && a.translation.is_finite() && det.is_finite() && det != 0.0;
+    (a, ok)
+}
+
+/// Infinity norm (max row sum) of a 3x3 matrix.
+fn norm_inf(m: &DMat3) -> f64 {
+    (0..3).map(|i| m.row(i).abs().element_sum()).fold(0.0, f64::max)
+}
+
+impl RefInstance {
+    fn new(index: u32, mesh: u32, m: &glam::Affine3A) -> Option<RefInstance> {
+        let (a, ok) = widen(m);
+        if !ok {
+            return None;
+        }
+        let w = a.inverse();
+        let identity = *m == glam::Affine3A::IDENTITY;
+        // An f32 object-space ray W o + w, W d (with W the f32 inverse of
+        // M, entries off by ~kappa u for a condition number kappa: cofactors
+        // over the determinant) is off by (2 kappa + 3) u (|W||o| + |w|),
+        // resp. |W||d|: the inverse's error plus gamma(3) for applying it.
+        let kappa = norm_inf(&a.matrix3) * norm_inf(&w.matrix3);
+        let rel = if identity { 0.0 } else { (2.0 * kappa.max(1.0) + 3.0) * intersect::U32 };
+        let wn = norm_inf(&w.matrix3);
+        Some(RefInstance {
+            index,
+            mesh,
+            identity,
+            world_to_object: w,
+            per_origin: rel * wn,
+            constant: rel * w.translation.abs().max_element(),
+            per_dir: rel * wn,
+        })
+    }
+
+    fn to_object(&self, r: &Ray64) -> (Ray64, InputError) {
+        if self.identity {
+            return (*r, InputError::default());
+        }
+        let ray = Ray64 {
+            origin: self.world_to_object.transform_point3(r.origin),
+            dir: self.world_to_object.transform_vector3(r.dir),
+            ..*r
+        };
+        let err = InputError {
+            origin: self.per_origin * r.origin.abs().max_element() + self.constant,
+            dir: self.per_dir * r.dir.abs().max_element(),
+        };
+        (ray, err)
+    }
+}
+
+/// One triangle of a mesh, in f64.
+#[derive(Clone, Copy, Debug)]
+struct RefTri {
+    v: [DVec3; 3],
+    primitive: u32,
+}
+
+/// Brute-force f64 ray queries against a scene.
+pub struct Reference<'a> {
+    scene: &'a Scene,
+    /// Non-degenerate triangles per mesh.
+    meshes: Vec<Vec<RefTri>>,
+    /// Instances a ray can hit, in index order.
+    instances: Vec<RefInstance>,
+    alpha: bool,
+}
+
+impl<'a> Reference<'a> {
+    /// The reference for `scene`; `alpha`: run the alpha test of masked
+    /// and blended materials (as the renderer does), else all is opaque.
+    pub fn new(scene: &'a Scene, alpha: bool) -> Reference<'a> {
+        let meshes: Vec<Vec<RefTri>> = scene
+            .meshes
+            .iter()
+            .map(|m| {
+                (0..m.triangles.len())
+                    .filter_map(|i| {
+                        let v = m.triangles[i].map(|k| m.positions[k as usize].as_dvec3());
+                        (!intersect::is_degenerate(&v)).then_some(RefTri { v, primitive: i as u32 })
+                    })
+                    .collect()
+            })
+            .collect();
+        let instances = scene
+            .instances
+            .iter()
+            .enumerate()
+            .filter(|(_, inst)| !meshes[inst.mesh as usize].is_empty())
+            .filter_map(|(i, inst)| RefInstance::new(i as u32, inst.mesh, &inst.transform))
+            .collect();
+        Reference { scene, meshes, instances, alpha }
+    }
+
+    /// Indices of the instances a ray can hit.
+    pub fn traced_instances(&self) -> Vec<u32> {
+        self.instances.iter().map(|i| i.index).collect()
+    }
+
+    /// Triangles one ray is tested against.
+    pub fn triangle_count(&self) -> usize {
+        self.instances.iter().map(|i| self.meshes[i.mesh as usize].len()).sum()
+    }
+
+    /// Primitive ids of the non-degenerate triangles of mesh `m`.
+    pub fn mesh_primitives(&self, m: usize) -> impl Iterator<Item = u32> + '_ {
+        self.meshes[m].iter().map(|t| t.primitive)
+    }
+
+    /// The exact closest hit in [tmin, tmax], with its doubts.
+    pub fn closest_judged(&self, ray: &Ray) -> Judged {
+        let r = widen_ray(ray);
+        if !r.is_traceable() {
+            return Judged { miss_possible: true, ..Judged::default() };
+        }
+        let mut judge = Judge::new(r);
+        for inst in &self.instances {
+            let (local, err) = inst.to_object(&r);
+            for tri in &self.meshes[inst.mesh as usize] {
+                if let Some(c) = candidate(&local, &tri.v, &err) {
+                    judge.offer(inst.index, tri.primitive, &c, |c| self.alpha_verdict(inst, tri.primitive, c));
+                }
+            }
+        }
+        judge.finish()
+    }
+
+    /// The exact closest hit in [tmin, tmax].
+    pub fn closest(&self, ray: &Ray) -> Option<RefHit> {
+        self.closest_judged(ray).hit
+    }
+
+    /// Whether anything is hit in [tmin, tmax]: Some(answer) when every f32
+    /// test within the error bounds agrees, None when they may differ.
+    pub fn occluded_judged(&self, ray: &Ray) -> Option<bool> {
+        let r = widen_ray(ray);
+        if !r.is_traceable() {
+            return Some(false);
+        }
+        let mut unsure = false;
+        for inst in &self.instances {
+            let (local, err) = inst.to_object(&r);
+            for tri in &self.meshes[inst.mesh as usize] {
+                let Some(c) = candidate(&local, &tri.v, &err) else { continue };
+                if !c.may_hit(r.tmin, r.tmax) {
+                    continue;
+                }
+                match self.alpha_verdict(inst, tri.primitive, &c) {
+                    AlphaVerdict::Pass if c.surely_hits(r.tmin, r.tmax) => return Some(true),
+                    AlphaVerdict::Fail => {}
+                    _ => unsure = true,
+                }
+            }
+        }
+        (!unsure).then_some(false)
+    }
+
+    /// Whether anything is hit in [tmin, tmax], exactly.
+    pub fn occluded(&self, ray: &Ray) -> bool {
+        self.closest(ray).is_some()
+    }
+
+    /// The alpha test of a candidate: the material's alpha (base color
+    /// factor times COLOR_0 alpha times the base color texture's alpha) at
+    /// the candidate's weights against the material's cutoff.
+    fn alpha_verdict(&self, inst: &RefInstance, primitive: u32, c: &Candidate) -> AlphaVerdict {
+        if !self.alpha {
+            return AlphaVerdict::Pass;
+        }
+        let mesh = &self.scene.meshes[inst.mesh as usize];
+        let Some(material) =
+            mesh.triangle_materials.get(primitive as usize).and_then(|&m| self.scene.materials.get(m as usize))
+        else {
+            return AlphaVerdict::Pass;
+        };
+        let Some(cutoff) = material.alpha_mode.cutoff() else { return AlphaVerdict::Pass };
+        let idx = mesh.triangles[primitive as usize].map(|k| k as usize);
+        let w = c.bary;
+        let vertex_alpha: [f64; 3] =
+            idx.map(|k| material.base_color.w as f64 * mesh.colors.get(k).map_or(1.0, |c| c.w as f64));
+        let mut alpha: f64 = (0..3).map(|i| vertex_alpha[i] * w[i]).sum();
+        let amax = vertex_alpha.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
+        // The f32 weights are off by bary_err; the f32 sums by a few u.
+        let werr: f64 = c.weight_err.iter().sum::<f64>() + 8.0 * intersect::U32;
+        let mut err = amax * werr;
+        let tex = material.base_color_texture.and_then(|t| self.scene.textures.get(t.texture as usize).map(|x| (t, x)));
+        if let Some((tref, texture)) = tex {
+            let uvs = idx.map(|k| mesh.uvs.get(k).map_or(glam::DVec2::ZERO, |u| u.as_dvec2()));
+            let uv = uvs[0] * w[0] + uvs[1] * w[1] + uvs[2] * w[2];
+            let uv = tref.uv(uv.as_vec2());
+            let size = texture.image.width.max(texture.image.height) as f64;
+            let umax = uvs.iter().fold(1.0f64, |a, u| a.max(u.abs().max_element()));
+            // uv error in texels: weight errors times the uv spread, plus
+            // the f32 rounding of uv (and its transform) and of the texel
+            // position; a bilinear alpha changes by at most 1 per texel on
+            // each axis.
+            let texels = (werr * 2.0 * umax + 16.0 * intersect::U32 * umax) * size * transform_gain(&tref) + 1e-4;
+            let a = texture.sample_alpha(uv) as f64;
+            if texture.sampler.nearest {
+                // Nearest: a texel boundary within reach can flip the alpha.
+                let d = (texels / size) as f32;
+                let around = [Vec2::new(d, d), Vec2::new(-d, d), Vec2::new(d, -d), Vec2::new(-d, -d)];
+                let (lo, hi) = around
+                    .iter()
+                    .map(|o| texture.sample_alpha(uv + *o) as f64)
+                    .fold((a, a), |(l, h), s| (l.min(s), h.max(s)));
+                alpha *= a;
+                err += amax * (hi - lo) + alpha.abs() * werr;
+            } else {
+                alpha *= a;
+                err += amax * 2.0 * texels + alpha.abs() * 4.0 * intersect::U32;
+            }
+        }
+        let pass = alpha >= cutoff as f64;
+        if (alpha - cutoff as f64).abs() <= err {
+            AlphaVerdict::Unsure { pass }
+        } else if pass {
+            AlphaVerdict::Pass
+        } else {
+            AlphaVerdict::Fail
+        }
+    }
+}
+
+/// How much a KHR_texture_transform can stretch uv errors (its largest scale).
+fn transform_gain(t: &crate::scene::TextureRef) -> f64 {
+    t.transform.map_or(1.0, |x| x.scale.abs().max_element().max(1.0) as f64)
+}
+
+/// An f32 ray widened exactly to f64.
+pub fn widen_ray(r: &Ray) -> Ray64 {
+    Ray64 { origin: r.origin.as_dvec3(), dir: r.dir.as_dvec3(), tmin: r.tmin as f64, tmax: r.tmax as f64 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{AlphaMode, Instance, Material, Mesh};
+    use glam::{Affine3A, Vec3, Vec4};
+
+    /// The unit right triangle in z = 0, as a mesh (twice: primitives 0 and 1 coincide).
+    fn tri_mesh(copies: usize) -> Mesh {
+        let positions = vec![Vec3::ZERO, Vec3::X, Vec3::Y];
+        Mesh {
+            name: "tri".into(),
+            positions,
+            triangles: vec![[0, 1, 2]; copies],
+            triangle_materials: vec![0; copies],
+            uvs: vec![Vec2::ZERO, Vec2::X, Vec2::Y],
+            ..Default::default()
+        }
+    }
+
+    fn scene(mesh: Mesh, transforms: &[Affine3A], material: Material) -> Scene {
+        Scene {
+            meshes: vec![mesh],
+            instances: transforms.iter().map(|&t| Instance { mesh: 0, transform: t, name: String::new() }).collect(),
+            materials: vec![material],
+            ..Default::default()
+        }
+    }
+
+    fn down(x: f32, y: f32, z: f32) -> Ray {
+        Ray::new(Vec3::new(x, y, z), Vec3::NEG_Z, 0.0, f32::INFINITY)
+    }
+
+    #[test]
+    fn transformed_instance_in_closed_form() {
+        // Scaled by 2, rotated 90 degrees about z, moved to z = -1: the
+        // triangle spans (0,0)-(0,2)-(-2,0) at z = -1.
+        // (Entries written out: an f32 quaternion's cos(pi/2) is not 0.)
+        let m = Affine3A::from_cols(
+            Vec3::new(0.0, 2.0, 0.0).into(),
+            Vec3::new(-2.0, 0.0, 0.0).into(),
+            Vec3::new(0.0, 0.0, 2.0).into(),
+            Vec3::new(0.0, 0.0, -1.0).into(),
+        );
+        let s = scene(tri_mesh(1), &[m], Material::default());
+        let r = Reference::new(&s, true);
+        let h = r.closest(&down(-0.5, 0.5, 3.0)).unwrap();
+        assert!((h.t - 4.0).abs() < 1e-12, "{}", h.t);
+        // World (-0.5, 0.5) is object (0.25, 0.25).
+        assert!((h.bary[1] - 0.25).abs() < 1e-12 && (h.bary[2] - 0.25).abs() < 1e-12, "{:?}", h.bary);
+        assert!(r.closest(&down(0.5, 0.5, 3.0)).is_none());
+        // t is in units of the world direction, whatever its length.
+        let long = Ray::new(Vec3::new(-0.5, 0.5, 3.0), Vec3::new(0.0, 0.0, -4.0), 0.0, f32::INFINITY);
+        assert!((r.closest(&long).unwrap().t - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn ties_go_to_the_smaller_instance_then_primitive() {
+        let s = scene(tri_mesh(2), &[Affine3A::IDENTITY, Affine3A::IDENTITY], Material::default());
+        let j = Reference::new(&s, true).closest_judged(&down(0.2, 0.3, 1.0));
+        let h = j.hit.unwrap();
+        assert_eq!((h.instance, h.primitive, h.t), (0, 0, 1.0));
+        // Four coincident hits: a tie an f32 test resolves by the same rule
+        // only if its t values agree, so the reference flags it.
+        assert_eq!(j.possible.len(), 4);
+        assert_eq!(j.doubts, vec![Doubt::Tie]);
+        // A nearer instance wins whatever its index.
+        let near = Affine3A::from_translation(Vec3::new(0.0, 0.0, 0.5));
+        let s = scene(tri_mesh(1), &[Affine3A::IDENTITY, near], Material::default());
+        let j = Reference::new(&s, true).closest_judged(&down(0.2, 0.3, 1.0));
+        assert_eq!(j.hit.unwrap().instance, 1);
+        assert!(j.is_certain(), "{:?}", j.doubts);
+    }
+
+    #[test]
+    fn doubts_at_edges_and_interval_ends() {
+        let s = scene(tri_mesh(1), &[Affine3A::IDENTITY], Material::default());
+        let r = Reference::new(&s, true);
+        let j = r.closest_judged(&down(0.5, 0.5, 1.0));
+        assert!(j.hit.is_some() && j.doubts == vec![Doubt::Edge] && j.miss_possible);
+        assert!(j.allows(None) && j.allows(Some(((0, 0), 1.0))) && !j.allows(Some(((0, 0), 1.1))));
+        let j = r.closest_judged(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::NEG_Z, 0.0, 1.0));
+        assert_eq!(j.doubts, vec![Doubt::Interval]);
+        let j = r.closest_judged(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::NEG_Z, 0.0, 0.5));
+        assert!(j.hit.is_none() && j.is_certain());
+        assert_eq!(r.occluded_judged(&Ray::new(Vec3::new(0.2, 0.2, 1.0), Vec3::NEG_Z, 0.0, 0.5)), Some(false));
+        assert_eq!(r.occluded_judged(&down(0.2, 0.2, 1.0)), Some(true));
+        assert_eq!(r.occluded_judged(&down(0.5, 0.5, 1.0)), None);
+        // Untraceable rays miss.
+        assert!(r.closest(&Ray::new(Vec3::ZERO, Vec3::ZERO, 0.0, 1.0)).is_none());
+    }
+
+    #[test]
+    fn alpha_cutoff_from_vertex_colors() {
+        // COLOR_0 alpha 0 at vertex 1, 1 elsewhere; cutoff 0.5: the hole is
+        // where the weight of vertex 1 exceeds 0.5.
+        let mut mesh = tri_mesh(1);
+        mesh.colors = vec![Vec4::ONE, Vec4::new(1.0, 1.0, 1.0, 0.0), Vec4::ONE];
+        let m = Material { alpha_mode: AlphaMode::Mask { cutoff: 0.5 }, ..Material::default() };
+        let s = scene(mesh, &[Affine3A::IDENTITY], m);
+        let r = Reference::new(&s, true);
+        assert!(r.closest(&down(0.1, 0.1, 1.0)).is_some());
+        assert!(r.closest(&down(0.7, 0.1, 1.0)).is_none());
+        assert!(Reference::new(&s, false).closest(&down(0.7, 0.1, 1.0)).is_some());
+        // On the cutoff line: doubtful.
+        let j = r.closest_judged(&down(0.5, 0.1, 1.0));
+        assert_eq!(j.doubts, vec![Doubt::Alpha]);
+    }
+
+    #[test]
+    fn singular_instances_and_degenerate_triangles_are_left_out() {
+        let mut mesh = tri_mesh(1);
+        mesh.positions.push(Vec3::new(2.0, 0.0, 0.0));
+        mesh.triangles.push([0, 1, 3]);
+        mesh.triangle_materials.push(0);
+        let flat = Affine3A::from_scale(Vec3::new(1.0, 1.0, 0.0));
+        let s = scene(mesh, &[flat, Affine3A::IDENTITY], Material::default());
+        let r = Reference::new(&s, true);
+        assert_eq!(r.traced_instances(), vec![1]);
+        assert_eq!(r.mesh_primitives(0).collect::<Vec<_>>(), vec![0]);
+        assert_eq!(r.triangle_count(), 1);
+    }
+}
