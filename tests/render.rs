@@ -74,7 +74,7 @@ fn no_lights_means_no_shadow_rays() {
     let stats = render(&w, &w.scene.cameras[0], &settings, &mut f);
     assert_eq!(stats.rays[RayKind::Primary.index()], 32 * 32);
     assert_eq!(stats.rays[RayKind::Shadow.index()], 0);
-    assert_eq!(stats.rays[RayKind::Secondary.index()], 0);
+    assert_eq!(stats.rays[RayKind::Reflection.index()], 0);
 }
 
 #[test]
@@ -104,16 +104,16 @@ fn no_reflective_material_means_no_reflection_rays() {
     assert!(!plan.reflection_rays && !plan.refraction_rays && plan.max_depth == 0);
     let mut f = Frame::new(64, 36);
     let stats = render(&w, &w.scene.cameras[0], &settings, &mut f);
-    assert_eq!(stats.rays[RayKind::Secondary.index()], 0);
+    assert_eq!(stats.rays[RayKind::Reflection.index()], 0);
     assert!(stats.rays[RayKind::Shadow.index()] > 0);
 
     // The real default scene has mirrors, gold and glass: it reflects.
     let w = world(default_scene());
     let stats = render(&w, &w.scene.cameras[0], &settings, &mut f);
-    assert!(stats.rays[RayKind::Secondary.index()] > 0);
+    assert!(stats.rays[RayKind::Reflection.index()] > 0);
     let off = RenderSettings { reflections: false, refractions: false, ..settings };
     let stats = render(&w, &w.scene.cameras[0], &off, &mut f);
-    assert_eq!(stats.rays[RayKind::Secondary.index()], 0);
+    assert_eq!(stats.rays[RayKind::Reflection.index()], 0);
 }
 
 #[test]
@@ -205,7 +205,7 @@ fn mirror_shows_the_emitter_behind_the_camera() {
     let settings = small(16, 16);
     let mut f = Frame::new(16, 16);
     let stats = render(&w, &cam, &settings, &mut f);
-    assert!(stats.rays[RayKind::Secondary.index()] > 0);
+    assert!(stats.rays[RayKind::Reflection.index()] > 0);
     let p = pixel(&f, 8, 8);
     assert!((p - Vec3::new(0.9, 0.0, 0.0)).length() < 1e-3, "mirror pixel {p}");
 }

@@ -425,7 +425,7 @@ impl Overlay {
 }
 
 fn traversal(ui: &mut Ui, controls: &mut Controls, facts: &Facts<'_>) {
-    let keys = [Action::CyclePrimaryMode, Action::CycleShadowMode, Action::CycleSecondaryMode];
+    let keys = [Action::CyclePrimaryMode, Action::CycleShadowMode, Action::CycleReflectionMode];
     egui::Grid::new("modes").num_columns(2).show(ui, |ui| {
         for (kind, action) in RayKind::ALL.into_iter().zip(keys) {
             ui.label(format!("{} ({})", kind.name(), facts.keys.label(action)));

@@ -659,7 +659,7 @@ impl App {
             match action {
                 Action::CyclePrimaryMode => self.cycle_mode(RayKind::Primary),
                 Action::CycleShadowMode => self.cycle_mode(RayKind::Shadow),
-                Action::CycleSecondaryMode => self.cycle_mode(RayKind::Secondary),
+                Action::CycleReflectionMode => self.cycle_mode(RayKind::Reflection),
                 Action::CycleDebugView => {
                     self.controls.render.debug_view = overlay::cycle(&DebugView::ALL, self.controls.render.debug_view);
                 }

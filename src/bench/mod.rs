@@ -65,7 +65,7 @@ impl Kind {
         match self {
             Kind::Primary => RayKind::Primary,
             Kind::Shadow => RayKind::Shadow,
-            Kind::Reflection | Kind::Diffuse => RayKind::Secondary,
+            Kind::Reflection | Kind::Diffuse => RayKind::Reflection,
         }
     }
 

@@ -220,7 +220,7 @@ impl RenderOpts {
         let mut modes = self.mode.map_or_else(Modes::default, Modes::all);
         modes.primary = self.primary_mode.unwrap_or(modes.primary);
         modes.shadow = self.shadow_mode.unwrap_or(modes.shadow);
-        modes.secondary = self.reflection_mode.unwrap_or(modes.secondary);
+        modes.reflection = self.reflection_mode.unwrap_or(modes.reflection);
         Ok(RenderSettings {
             width: self.width,
             height: self.height,

@@ -211,7 +211,7 @@ impl Ctx<'_> {
                 None
             };
             // Primary rays are the whole tile, row by row (packet modes use the layout).
-            let hint = TraceHint::new(settings, kind);
+            let hint = TraceHint::new(kind, settings.packet_size, settings.ray_order);
             let hint = if kind == RayKind::Primary { hint.tile(tile.w) } else { hint };
             trace_closest_hinted(&self.world.accel, settings.modes.get(kind), &hint, &s.rays, &mut s.hits, costs);
             add_time(stats, kind, t.elapsed(), s.rays.len());
@@ -249,7 +249,7 @@ impl Ctx<'_> {
                 trace_occluded_hinted(
                     &self.world.accel,
                     settings.modes.get(RayKind::Shadow),
-                    &TraceHint::new(settings, RayKind::Shadow),
+                    &TraceHint::new(RayKind::Shadow, settings.packet_size, settings.ray_order),
                     &s.shadow_rays,
                     &mut s.occluded,
                     costs,
@@ -268,7 +268,7 @@ impl Ctx<'_> {
             }
             std::mem::swap(&mut s.rays, &mut s.next_rays);
             std::mem::swap(&mut s.paths, &mut s.next_paths);
-            kind = RayKind::Secondary;
+            kind = RayKind::Reflection;
         }
 
         for (c, cost) in s.color.iter_mut().zip(&s.pixel_cost) {

@@ -4,6 +4,7 @@
 
 pub mod frustum;
 pub mod lanes;
+pub mod mode;
 pub mod order;
 pub mod packet4;
 pub mod partition;
@@ -17,8 +18,8 @@ use super::bvh::Node;
 use super::ray::{Hit, Ray, RayCost};
 use super::triangle::RayPre;
 use super::Accel;
-use crate::render::{Mode, RayKind, RayOrder, RenderSettings};
 use crate::simd::Level;
+pub use mode::{Mode, Modes, RayKind, RayOrder};
 
 /// Relative padding of slab distances: Ize 2013 ("Robust BVH Ray
 /// Traversal") shows that scaling the far distance by 1 + 2*gamma(3)
@@ -155,14 +156,9 @@ impl Default for TraceHint {
 }
 
 impl TraceHint {
-    /// Rays of `kind` with the packet settings of `settings`.
-    pub fn new(settings: &RenderSettings, kind: RayKind) -> TraceHint {
-        TraceHint {
-            kind: Some(kind),
-            packet_size: settings.packet_size,
-            ray_order: settings.ray_order,
-            ..TraceHint::default()
-        }
+    /// Rays of `kind` with the given ranged-packet settings.
+    pub fn new(kind: RayKind, packet_size: u32, ray_order: RayOrder) -> TraceHint {
+        TraceHint { kind: Some(kind), packet_size, ray_order, ..TraceHint::default() }
     }
 
     /// The batch is a screen tile `width` rays wide, row by row.
@@ -199,7 +195,7 @@ impl TraceHint {
 pub fn auto_mode(hint: &TraceHint, rays: &[Ray]) -> (Mode, TraceHint) {
     let coherent = match hint.kind {
         Some(RayKind::Primary | RayKind::Shadow) => true,
-        Some(RayKind::Secondary) => narrow_cone(rays),
+        Some(RayKind::Reflection) => narrow_cone(rays),
         None => looks_coherent(rays),
     };
     if coherent {
@@ -368,7 +364,7 @@ mod tests {
         for kind in [RayKind::Primary, RayKind::Shadow] {
             assert_eq!(auto_mode(&hint(Some(kind)), &rays).0, Mode::Ranged, "{kind:?}");
         }
-        let secondary = hint(Some(RayKind::Secondary));
+        let secondary = hint(Some(RayKind::Reflection));
         // 20 degrees wide: within 10 degrees of the mean (cos 0.985).
         assert_eq!(auto_mode(&secondary, &fan(20.0, f32::INFINITY)).0, Mode::Ranged);
         // 40 degrees wide: the outer rays are 20 degrees off (cos 0.94).

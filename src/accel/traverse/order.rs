@@ -14,8 +14,8 @@
 use glam::Vec3;
 
 use super::TraceHint;
+use super::{RayKind, RayOrder};
 use crate::accel::Ray;
-use crate::render::{RayKind, RayOrder};
 
 /// At most this many clusters are made; further rays go to one last cluster.
 const MAX_CLUSTERS: usize = 8;
