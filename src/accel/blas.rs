@@ -9,6 +9,7 @@ use super::aabb::Aabb;
 use super::build::{build, BuildSettings};
 use super::bvh::{sah_cost, shape, BvhStats, Node};
 use super::triangle::is_degenerate;
+use super::wide::{Bvh8, TriangleSoa};
 use crate::scene::{Material, Mesh, TextureRef};
 
 /// What the any-hit alpha test needs of one alpha-tested triangle.
@@ -23,9 +24,14 @@ pub struct AlphaTri {
 
 /// A BVH over one mesh, with its triangles stored in leaf order.
 pub struct Blas {
+    /// The binary tree (the packet kernels walk it).
     pub nodes: Vec<Node>,
+    /// The same tree collapsed to 8-wide nodes (single-ray traversal).
+    pub wide: Bvh8,
     /// Vertices of each triangle, in leaf order.
     pub triangles: Vec<[Vec3; 3]>,
+    /// The same, as coordinate arrays (single rays test a leaf's triangles in SIMD lanes).
+    pub soa: TriangleSoa,
     /// Mesh triangle index of each leaf-order triangle.
     pub primitive_ids: Vec<u32>,
     /// Alpha-test data of each leaf-order triangle (index into `alpha_tris`,
@@ -49,9 +55,11 @@ impl Blas {
         let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
         let built = build(&bounds, &centroids, settings);
         let primitive_ids: Vec<u32> = built.order.iter().map(|&o| ids[o as usize]).collect();
-        let triangles = primitive_ids.iter().map(|&i| mesh.triangle(i as usize)).collect();
+        let triangles: Vec<[Vec3; 3]> = primitive_ids.iter().map(|&i| mesh.triangle(i as usize)).collect();
+        let soa = TriangleSoa::new(&triangles);
         let (alpha_index, alpha_tris) = alpha_data(mesh, materials, &primitive_ids);
         let (depth, leaves) = shape(&built.nodes);
+        let wide = Bvh8::collapse(&built.nodes);
         let stats = BvhStats {
             nodes: built.nodes.len(),
             leaves,
@@ -59,7 +67,7 @@ impl Blas {
             sah_cost: sah_cost(&built.nodes, settings.costs),
             build_time: start.elapsed(),
         };
-        Blas { nodes: built.nodes, triangles, primitive_ids, alpha_index, alpha_tris, stats }
+        Blas { nodes: built.nodes, wide, triangles, soa, primitive_ids, alpha_index, alpha_tris, stats }
     }
 
     pub fn bounds(&self) -> Aabb {
@@ -73,6 +81,8 @@ impl Blas {
 
     pub fn memory_bytes(&self) -> usize {
         self.nodes.len() * std::mem::size_of::<Node>()
+            + self.wide.memory_bytes()
+            + self.soa.memory_bytes()
             + self.triangles.len() * std::mem::size_of::<[Vec3; 3]>()
             + self.primitive_ids.len() * 4
             + self.alpha_index.len() * 4

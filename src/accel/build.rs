@@ -18,7 +18,8 @@ use super::bvh::{Node, SahCosts};
 pub struct BuildSettings {
     /// Bins per axis, 8..=32.
     pub bins: usize,
-    /// Leaves never hold more primitives than this (forced split).
+    /// Leaves never hold more primitives than this (forced split); at most
+    /// `wide::MAX_LEAF` (16), what a wide BVH leaf can hold.
     pub max_leaf_size: usize,
     pub costs: SahCosts,
 }
@@ -38,6 +39,10 @@ impl BuildSettings {
     /// Better tree, slower build.
     pub fn quality() -> Self {
         BuildSettings { bins: 32, ..Default::default() }
+    }
+
+    fn max_leaf(&self) -> usize {
+        self.max_leaf_size.clamp(1, super::wide::MAX_LEAF as usize)
     }
 
     fn bins(&self) -> usize {
@@ -170,19 +175,19 @@ impl Ctx<'_> {
             return None;
         }
         if depth >= SAH_DEPTH_LIMIT {
-            return (n > self.settings.max_leaf_size).then_some(n / 2);
+            return (n > self.settings.max_leaf()).then_some(n / 2);
         }
         let costs = self.settings.costs;
         let leaf_cost = costs.intersection * n as f32 * bounds.half_area();
         let split = match self.best_bin_split(prims, cbounds) {
             Some((split_cost, split)) => {
                 let split_cost = costs.traversal * bounds.half_area() + costs.intersection * split_cost;
-                if split_cost >= leaf_cost && n <= self.settings.max_leaf_size {
+                if split_cost >= leaf_cost && n <= self.settings.max_leaf() {
                     return None;
                 }
                 split
             }
-            None if n <= self.settings.max_leaf_size => return None,
+            None if n <= self.settings.max_leaf() => return None,
             None => Split::Median,
         };
         let mid = match split {
@@ -293,7 +298,7 @@ mod tests {
         for n in reachable(&built.nodes) {
             let nb = n.bounds();
             if n.is_leaf() {
-                assert!(n.count as usize <= settings.max_leaf_size);
+                assert!(n.count as usize <= settings.max_leaf());
                 for &p in &built.order[n.left_first as usize..(n.left_first + n.count) as usize] {
                     seen[p as usize] += 1;
                     assert!(nb.contains(&bounds[p as usize]));

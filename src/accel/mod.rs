@@ -10,6 +10,7 @@ pub mod ray;
 pub mod tlas;
 pub mod traverse;
 pub mod triangle;
+pub mod wide;
 
 use std::time::{Duration, Instant};
 
@@ -139,6 +140,7 @@ impl Accel {
             skips_tlas: self.lone_instance.is_some(),
             memory_bytes: self.blases.iter().map(Blas::memory_bytes).sum::<usize>()
                 + self.tlas.nodes.len() * std::mem::size_of::<Node>()
+                + self.tlas.wide.memory_bytes()
                 + self.instances.len() * std::mem::size_of::<AccelInstance>(),
         }
     }

@@ -12,6 +12,7 @@ use super::aabb::Aabb;
 use super::build::{build, BuildSettings};
 use super::bvh::{sah_cost, shape, BvhStats, Node};
 use super::ray::Ray;
+use super::wide::Bvh8;
 
 /// An instance as the traversal sees it.
 #[derive(Clone, Debug)]
@@ -131,7 +132,10 @@ pub fn grown(node: &Node, by: f32) -> Node {
 
 /// The TLAS: nodes whose leaves index `instance_ids`.
 pub struct Tlas {
+    /// The binary tree (the packet kernels walk it).
     pub nodes: Vec<Node>,
+    /// The same tree collapsed to 8-wide nodes (single-ray traversal).
+    pub wide: Bvh8,
     /// Instance index (into `Accel::instances`) per leaf slot.
     pub instance_ids: Vec<u32>,
     pub stats: BvhStats,
@@ -155,6 +159,7 @@ impl Tlas {
             build_time: start.elapsed(),
         };
         let instance_ids = built.order.iter().map(|&o| ids[o as usize]).collect();
-        Tlas { nodes: built.nodes, instance_ids, stats }
+        let wide = Bvh8::collapse(&built.nodes);
+        Tlas { nodes: built.nodes, wide, instance_ids, stats }
     }
 }

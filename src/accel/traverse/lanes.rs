@@ -662,7 +662,7 @@ fn woop<S: Simd, P: Pick<S>>(
 /// (lanes in `bits`), as `triangle::intersect` does.
 #[cold]
 #[inline(never)]
-fn edges_f64(bits: u32, e: &[[f32; 16]; 6], u: &mut [f32; 16], v: &mut [f32; 16], w: &mut [f32; 16]) {
+pub(crate) fn edges_f64(bits: u32, e: &[[f32; 16]; 6], u: &mut [f32; 16], v: &mut [f32; 16], w: &mut [f32; 16]) {
     let f = |ax: f32, ay: f32, bx: f32, by: f32| (ax as f64 * by as f64 - ay as f64 * bx as f64) as f32;
     for_bits(bits, |k| {
         let (ax, ay, bx, by, cx, cy) = (e[0][k], e[1][k], e[2][k], e[3][k], e[4][k], e[5][k]);

@@ -10,6 +10,8 @@ pub mod packet4;
 pub mod partition;
 pub mod ranged;
 pub mod single;
+pub mod tri8;
+pub mod walk8;
 
 use glam::Vec3;
 
@@ -186,9 +188,10 @@ impl TraceHint {
 ///   common light): `ranged`, with the hint's packet settings;
 /// - reflection/refraction rays: `ranged` when their directions lie in a
 ///   narrow cone (a batch off a flat mirror is nearly as coherent as
-///   primary rays), else `packet4` with the widest SIMD level (4x4 =
-///   16-ray packets with AVX-512, 8 with AVX2), which beats `ranged`,
-///   `partition` and `single` on divergent rays;
+///   primary rays), else `single`: one ray at a time through the 8-wide
+///   BVH beats every packet mode on divergent rays (Sponza reflection and
+///   diffuse rays, BENCHMARKS.md), as Embree's single rays beat its
+///   packets there;
 /// - rays of unknown kind: a cheap coherence measure decides, a shared
 ///   origin (compared bit by bit on up to 16 rays spread over the batch)
 ///   or all-finite segment ends meaning coherent.
@@ -198,11 +201,7 @@ pub fn auto_mode(hint: &TraceHint, rays: &[Ray]) -> (Mode, TraceHint) {
         Some(RayKind::Reflection) => narrow_cone(rays),
         None => looks_coherent(rays),
     };
-    if coherent {
-        (Mode::Ranged, *hint)
-    } else {
-        (Mode::Packet4, TraceHint { simd: Some(hint.level()), ..*hint })
-    }
+    (if coherent { Mode::Ranged } else { Mode::Single }, *hint)
 }
 
 /// Cosine of the half-angle of the direction cone within which `auto`
@@ -253,7 +252,7 @@ pub fn trace_closest_hinted(
         assert_eq!(c.len(), rays.len());
     }
     match mode {
-        Mode::Single => single::closest_batch(accel, rays, hits, costs),
+        Mode::Single => single::closest_batch(accel, hint.level(), rays, hits, costs),
         Mode::Packet4 => packet4::closest_batch(accel, hint, rays, hits, costs),
         Mode::Ranged => ranged::closest_batch(accel, hint, rays, hits, costs),
         Mode::Partition => partition::closest_batch(accel, hint, rays, hits, costs),
@@ -278,7 +277,7 @@ pub fn trace_occluded_hinted(
         assert_eq!(c.len(), rays.len());
     }
     match mode {
-        Mode::Single => single::occluded_batch(accel, rays, occluded, costs),
+        Mode::Single => single::occluded_batch(accel, hint.level(), rays, occluded, costs),
         Mode::Packet4 => packet4::occluded_batch(accel, hint, rays, occluded, costs),
         Mode::Ranged => ranged::occluded_batch(accel, hint, rays, occluded, costs),
         Mode::Partition => partition::occluded_batch(accel, hint, rays, occluded, costs),
@@ -368,8 +367,7 @@ mod tests {
         // 20 degrees wide: within 10 degrees of the mean (cos 0.985).
         assert_eq!(auto_mode(&secondary, &fan(20.0, f32::INFINITY)).0, Mode::Ranged);
         // 40 degrees wide: the outer rays are 20 degrees off (cos 0.94).
-        let (mode, h) = auto_mode(&secondary, &fan(40.0, f32::INFINITY));
-        assert_eq!((mode, h.simd), (Mode::Packet4, Some(Level::best())));
+        assert_eq!(auto_mode(&secondary, &fan(40.0, f32::INFINITY)).0, Mode::Single);
         // Invalid rays do not count; no valid ray at all is not coherent.
         let mut rays = fan(20.0, f32::INFINITY);
         rays[3].dir = Vec3::new(-1.0, 0.0, 0.0);
@@ -377,9 +375,9 @@ mod tests {
         assert!(!rays[3].is_valid());
         assert_eq!(auto_mode(&secondary, &rays).0, Mode::Ranged);
         rays.iter_mut().for_each(|r| r.tmax = f32::NAN);
-        assert_eq!(auto_mode(&secondary, &rays).0, Mode::Packet4);
+        assert_eq!(auto_mode(&secondary, &rays).0, Mode::Single);
         // Unknown kind: shared origin or finite segments are coherent.
-        assert_eq!(auto_mode(&hint(None), &fan(90.0, f32::INFINITY)).0, Mode::Packet4);
+        assert_eq!(auto_mode(&hint(None), &fan(90.0, f32::INFINITY)).0, Mode::Single);
         assert_eq!(auto_mode(&hint(None), &fan(90.0, 10.0)).0, Mode::Ranged);
         let shared: Vec<Ray> =
             fan(90.0, f32::INFINITY).into_iter().map(|r| Ray::new(Vec3::ONE, r.dir, 0.0, r.tmax)).collect();

@@ -1,280 +1,359 @@
-//! Single-ray traversal: stack based, nearer child first, TLAS then BLAS.
+//! Single-ray traversal: one ray at a time through the 8-wide BVHs
+//! (`accel::wide`), the TLAS then each entered instance's BLAS, every node
+//! one SIMD test of its eight child boxes (`walk8`), nearest child first.
+//! It is the reference every other mode is tested against.
 
-use super::super::build::MAX_DEPTH;
-use super::super::triangle::{intersect, RayPre};
-use super::{alpha_passes, pad_up, slab, slab_depth};
-use crate::accel::tlas::grown;
-use crate::accel::{Accel, Blas, Hit, Node, Ray, RayCost};
+use super::tri8::{intersect_lanes, TriRay};
+use super::walk8::{walk, BoxRay, BoxTest, Visit};
+use super::{alpha_passes, pad_up};
+use crate::accel::triangle::RayPre;
+use crate::accel::{Accel, Blas, Hit, Ray, RayCost};
+use crate::simd::{dispatch, Float, Kernel, Level, Mask, Simd};
 
-/// The closest hit of one ray.
+/// The SIMD level single rays use at most: eight lanes test a node's eight
+/// children at once (AVX-512 would leave half of each vector idle).
+fn level(asked: Level) -> Level {
+    asked.min(Level::Avx2)
+}
+
+/// The closest hit of one ray, with the best SIMD level of this CPU.
 pub fn closest(accel: &Accel, ray: &Ray) -> (Hit, RayCost) {
-    let mut cost = RayCost::default();
-    if !ray.is_valid() {
-        return (Hit::MISS, cost);
-    }
-    let mut hit = Hit { t: ray.tmax, ..Hit::MISS };
-    for_instances(accel, ray, &mut cost, |inst, object_ray, slack, cost| {
-        let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
-        blas_closest(accel, blas, inst, &RayPre::new(object_ray), slack, &mut hit, cost);
-        pad_up(hit.t)
-    });
-    (if hit.is_hit() { hit } else { Hit::MISS }, cost)
+    let mut out = [(Hit::MISS, RayCost::default())];
+    dispatch(level(Level::best()), Closest { accel, rays: std::slice::from_ref(ray), out: Out::Both(&mut out) });
+    out[0]
 }
 
 /// Whether anything blocks the ray in [tmin, tmax].
 pub fn occluded(accel: &Accel, ray: &Ray) -> (bool, RayCost) {
-    let mut cost = RayCost::default();
-    if !ray.is_valid() {
-        return (false, cost);
-    }
-    let mut found = false;
-    for_instances(accel, ray, &mut cost, |inst, object_ray, slack, cost| {
-        let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
-        found = blas_any(accel, blas, &RayPre::new(object_ray), slack, cost);
-        // A negative cull distance ends the TLAS walk.
-        if found {
-            f32::NEG_INFINITY
-        } else {
-            pad_up(ray.tmax)
-        }
-    });
-    (found, cost)
+    let mut out = [(false, RayCost::default())];
+    dispatch(level(Level::best()), Occluded { accel, rays: std::slice::from_ref(ray), out: Out::Both(&mut out) });
+    out[0]
 }
 
-pub fn closest_batch(accel: &Accel, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
-    match costs {
-        Some(costs) => {
-            for ((r, h), c) in rays.iter().zip(hits.iter_mut()).zip(costs.iter_mut()) {
-                (*h, *c) = closest(accel, r);
-            }
-        }
-        None => {
-            for (r, h) in rays.iter().zip(hits.iter_mut()) {
-                *h = closest(accel, r).0;
-            }
-        }
-    }
-}
-
-pub fn occluded_batch(accel: &Accel, rays: &[Ray], occluded: &mut [bool], costs: Option<&mut [RayCost]>) {
-    match costs {
-        Some(costs) => {
-            for ((r, o), c) in rays.iter().zip(occluded.iter_mut()).zip(costs.iter_mut()) {
-                (*o, *c) = self::occluded(accel, r);
-            }
-        }
-        None => {
-            for (r, o) in rays.iter().zip(occluded.iter_mut()) {
-                *o = self::occluded(accel, r).0;
-            }
-        }
-    }
-}
-
-/// Walks the TLAS (or goes straight to a lone identity instance) and calls
-/// `visit(instance, object_space_ray, slack, cost)` for every instance whose
-/// bounds the ray enters; `visit` returns the new cull distance. `slack` is
-/// the ray's cull allowance (`Accel::cull_allowance`), used at both levels.
-#[inline(always)]
-fn for_instances(
-    accel: &Accel,
-    ray: &Ray,
-    cost: &mut RayCost,
-    mut visit: impl FnMut(u32, &Ray, f32, &mut RayCost) -> f32,
-) {
-    // TLAS boxes are world space, instances are hit in object space through
-    // a rounded transform: grow the boxes by what that rounding can move
-    // the ray, and cull only beyond the t error of any triangle behind them,
-    // or a winning hit could be culled.
-    let (grow, slack) = accel.cull_allowance(ray);
-    if let Some(inst) = accel.lone_instance {
-        visit(inst, ray, slack, cost);
-        return;
-    }
-    let nodes = &accel.tlas.nodes;
-    if nodes.is_empty() {
-        return;
-    }
-    // The same slack below tmin: a triangle whose true hit lies just before
-    // tmin may still come out inside [tmin, tmax] (found by fuzz/traverse).
-    let pre = RayPre::new(ray);
-    let pre = RayPre { tmin: pre.tmin - slack, ..pre };
-    let slab = |pre: &RayPre, n: &Node, tcull: f32| {
-        if grow > 0.0 {
-            slab(pre, &grown(n, grow), tcull)
-        } else {
-            slab(pre, n, tcull)
-        }
+/// Closest hits of a batch, with SIMD `level` (or the nearest it can run).
+pub fn closest_batch(accel: &Accel, level: Level, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
+    let out = match costs {
+        Some(costs) => Out::Split(hits, costs),
+        None => Out::Only(hits),
     };
-    let mut tcull = pad_up(ray.tmax) + slack;
-    let mut stack = [(0u32, 0f32); MAX_DEPTH];
-    let mut sp = 0;
-    let mut node = 0u32;
-    let mut tnode = slab(&pre, &nodes[0], tcull);
-    if tnode == f32::INFINITY {
-        return;
-    }
-    loop {
-        if tnode <= tcull {
-            cost.nodes += 1;
-            let n = &nodes[node as usize];
-            if n.is_leaf() {
-                for &inst in &accel.tlas.instance_ids[n.left_first as usize..(n.left_first + n.count) as usize] {
-                    let object_ray = accel.instances[inst as usize].to_object(ray);
-                    tcull = visit(inst, &object_ray, slack, cost);
-                    if tcull == f32::NEG_INFINITY {
-                        return;
-                    }
-                    tcull += slack;
-                }
-            } else {
-                let (near, far) = (n.left_first, n.left_first + 1);
-                let mut tn = slab(&pre, &nodes[near as usize], tcull);
-                let mut tf = slab(&pre, &nodes[far as usize], tcull);
-                let (mut near, mut far) = (near, far);
-                if tf < tn {
-                    std::mem::swap(&mut tn, &mut tf);
-                    std::mem::swap(&mut near, &mut far);
-                }
-                if tn != f32::INFINITY {
-                    if tf != f32::INFINITY {
-                        stack[sp] = (far, tf);
-                        sp += 1;
-                    }
-                    node = near;
-                    tnode = tn;
-                    continue;
-                }
-            }
+    dispatch(self::level(level), Closest { accel, rays, out });
+}
+
+/// Occlusion of a batch, with SIMD `level` (or the nearest it can run).
+pub fn occluded_batch(accel: &Accel, level: Level, rays: &[Ray], occluded: &mut [bool], costs: Option<&mut [RayCost]>) {
+    let out = match costs {
+        Some(costs) => Out::Split(occluded, costs),
+        None => Out::Only(occluded),
+    };
+    dispatch(self::level(level), Occluded { accel, rays, out });
+}
+
+/// Where a batch's results go.
+enum Out<'a, T> {
+    Only(&'a mut [T]),
+    Split(&'a mut [T], &'a mut [RayCost]),
+    Both(&'a mut [(T, RayCost)]),
+}
+
+impl<T> Out<'_, T> {
+    #[inline(always)]
+    fn set(&mut self, i: usize, value: T, cost: RayCost) {
+        match self {
+            Out::Only(v) => v[i] = value,
+            Out::Split(v, c) => (v[i], c[i]) = (value, cost),
+            Out::Both(v) => v[i] = (value, cost),
         }
-        if sp == 0 {
-            return;
-        }
-        sp -= 1;
-        (node, tnode) = stack[sp];
     }
 }
 
-/// Closest hit in one BLAS, updating `hit` (t is the cull distance).
-#[inline(always)]
-fn blas_closest(accel: &Accel, blas: &Blas, inst: u32, ray: &RayPre, slack: f32, hit: &mut Hit, cost: &mut RayCost) {
-    let nodes = &blas.nodes;
-    if nodes.is_empty() {
-        return;
-    }
-    let mut stack = [(0u32, 0f32); MAX_DEPTH];
-    let mut sp = 0;
-    let mut node = 0u32;
-    // Cull only boxes whose triangles cannot reach hit.t even with their
-    // rounding error (`slack`), as the brute force would. Boxes are tested with tmin lowered by the same slack: a triangle whose
-    // true hit lies just before tmin can come out inside the interval.
-    let boxes = RayPre { tmin: ray.tmin - slack, ..*ray };
-    let mut tnode = slab_depth(&boxes, &nodes[0], pad_up(hit.t) + slack);
-    if tnode == f32::INFINITY {
-        return;
-    }
-    let key_base = (inst as u64) << 32;
-    loop {
-        if tnode <= pad_up(hit.t) + slack {
-            cost.nodes += 1;
-            let n = &nodes[node as usize];
-            if n.is_leaf() {
-                let first = n.left_first as usize;
-                for i in first..first + n.count as usize {
-                    cost.triangles += 1;
-                    let [a, b, c] = blas.triangles[i];
-                    if let Some(h) = intersect(ray, a, b, c, hit.t) {
-                        let key = key_base | blas.primitive_ids[i] as u64;
-                        if hit.is_beaten_by(h.t, key) && alpha_passes(accel, blas, i, h.u, h.v) {
-                            *hit = Hit { t: h.t, instance: inst, primitive: blas.primitive_ids[i], u: h.u, v: h.v };
-                        }
-                    }
-                }
-            } else {
-                let tcull = pad_up(hit.t) + slack;
-                let (mut near, mut far) = (n.left_first, n.left_first + 1);
-                let mut tn = slab_depth(&boxes, &nodes[near as usize], tcull);
-                let mut tf = slab_depth(&boxes, &nodes[far as usize], tcull);
-                if tf < tn {
-                    std::mem::swap(&mut tn, &mut tf);
-                    std::mem::swap(&mut near, &mut far);
-                }
-                if tn != f32::INFINITY {
-                    if tf != f32::INFINITY {
-                        stack[sp] = (far, tf);
-                        sp += 1;
-                    }
-                    node = near;
-                    tnode = tn;
-                    continue;
-                }
-            }
+struct Closest<'a> {
+    accel: &'a Accel,
+    rays: &'a [Ray],
+    out: Out<'a, Hit>,
+}
+
+impl Kernel for Closest<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<S: Simd>(mut self, s: S) {
+        for (i, ray) in self.rays.iter().enumerate() {
+            let mut cost = RayCost::default();
+            let hit = closest_one(s, self.accel, ray, &mut cost);
+            self.out.set(i, hit, cost);
         }
-        if sp == 0 {
-            return;
-        }
-        sp -= 1;
-        (node, tnode) = stack[sp];
     }
 }
 
-/// Any hit in one BLAS within the ray's interval.
+struct Occluded<'a> {
+    accel: &'a Accel,
+    rays: &'a [Ray],
+    out: Out<'a, bool>,
+}
+
+impl Kernel for Occluded<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<S: Simd>(mut self, s: S) {
+        for (i, ray) in self.rays.iter().enumerate() {
+            let mut cost = RayCost::default();
+            let found = occluded_one(s, self.accel, ray, &mut cost);
+            self.out.set(i, found, cost);
+        }
+    }
+}
+
 #[inline(always)]
-fn blas_any(accel: &Accel, blas: &Blas, ray: &RayPre, slack: f32, cost: &mut RayCost) -> bool {
-    let nodes = &blas.nodes;
-    if nodes.is_empty() {
+fn closest_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> Hit {
+    if !ray.is_valid() {
+        return Hit::MISS;
+    }
+    let mut tlas = Instances {
+        s,
+        accel,
+        ray,
+        pre: RayPre::new(ray),
+        slack: 0.0,
+        hit: Hit { t: ray.tmax, ..Hit::MISS },
+        any: false,
+        found: false,
+    };
+    tlas.run(cost);
+    if tlas.hit.is_hit() {
+        tlas.hit
+    } else {
+        Hit::MISS
+    }
+}
+
+#[inline(always)]
+fn occluded_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> bool {
+    if !ray.is_valid() {
         return false;
     }
-    let tmax = ray.tmax;
-    let tcull = pad_up(tmax) + slack;
-    // tmin lowered by the slack too, as in `blas_closest`.
-    let boxes = RayPre { tmin: ray.tmin - slack, ..*ray };
-    let mut stack = [0u32; MAX_DEPTH];
-    let mut sp = 0;
-    let mut node = 0u32;
-    if slab_depth(&boxes, &nodes[0], tcull) == f32::INFINITY {
-        return false;
+    let mut tlas =
+        Instances { s, accel, ray, pre: RayPre::new(ray), slack: 0.0, hit: Hit::MISS, any: true, found: false };
+    tlas.run(cost);
+    tlas.found
+}
+
+/// The TLAS level of one ray: its leaves are instances, each traced in its
+/// BLAS. `slack` is the ray's cull allowance (`Accel::cull_allowance`),
+/// used at both levels.
+struct Instances<'a, S: Simd> {
+    s: S,
+    accel: &'a Accel,
+    ray: &'a Ray,
+    /// The world-space ray's constants (an identity instance reuses them).
+    pre: RayPre,
+    slack: f32,
+    /// Closest hit so far (closest queries).
+    hit: Hit,
+    /// An any-hit query: stop at the first hit, recorded in `found`.
+    any: bool,
+    found: bool,
+}
+
+impl<S: Simd> Instances<'_, S> {
+    #[inline(always)]
+    fn run(&mut self, cost: &mut RayCost) {
+        // TLAS boxes are world space, instances are hit in object space
+        // through a rounded transform: grow the boxes by what that rounding
+        // can move the ray, and cull only beyond the t error of any
+        // triangle behind them, or a winning hit could be culled.
+        let (grow, slack) = self.accel.cull_allowance(self.ray);
+        self.slack = slack;
+        if let Some(inst) = self.accel.lone_instance {
+            self.instance(inst, cost);
+            return;
+        }
+        // The same slack below tmin: a triangle whose true hit lies just
+        // before tmin may still come out inside [tmin, tmax] (found by
+        // fuzz/traverse).
+        let boxes = BoxRay::new(self.s, &self.pre, self.pre.tmin - slack, grow);
+        walk(self.s, &self.accel.tlas.wide, &boxes, BoxTest::Entry, self, cost);
     }
-    loop {
-        cost.nodes += 1;
-        let n = &nodes[node as usize];
-        if n.is_leaf() {
-            let first = n.left_first as usize;
-            for i in first..first + n.count as usize {
-                cost.triangles += 1;
-                let [a, b, c] = blas.triangles[i];
-                if let Some(h) = intersect(ray, a, b, c, tmax) {
-                    if alpha_passes(accel, blas, i, h.u, h.v) {
-                        return true;
-                    }
-                }
-            }
+
+    /// Traces instance `inst`'s BLAS; true when an any-hit query is done.
+    #[inline(always)]
+    fn instance(&mut self, inst: u32, cost: &mut RayCost) -> bool {
+        let a = &self.accel.instances[inst as usize];
+        let pre = if a.identity { self.pre } else { RayPre::new(&a.to_object(self.ray)) };
+        let blas = &self.accel.blases[a.blas as usize];
+        let boxes = BoxRay::new(self.s, &pre, pre.tmin - self.slack, 0.0);
+        let mut tris = Triangles {
+            s: self.s,
+            accel: self.accel,
+            blas,
+            tri: TriRay::new(self.s, &pre),
+            tmax: pre.tmax,
+            slack: self.slack,
+            inst,
+            hit: &mut self.hit,
+            any: self.any,
+            found: false,
+        };
+        if self.any {
+            walk(self.s, &blas.wide, &boxes, BoxTest::Depth, &mut AnyOrder(&mut tris), cost);
         } else {
-            let l = n.left_first;
-            let hl = slab_depth(&boxes, &nodes[l as usize], tcull) != f32::INFINITY;
-            let hr = slab_depth(&boxes, &nodes[l as usize + 1], tcull) != f32::INFINITY;
-            match (hl, hr) {
-                (true, true) => {
-                    stack[sp] = l + 1;
-                    sp += 1;
-                    node = l;
-                    continue;
-                }
-                (true, false) => {
-                    node = l;
-                    continue;
-                }
-                (false, true) => {
-                    node = l + 1;
-                    continue;
-                }
-                (false, false) => {}
+            walk(self.s, &blas.wide, &boxes, BoxTest::Depth, &mut tris, cost);
+        }
+        self.found = tris.found;
+        self.found
+    }
+}
+
+impl<S: Simd> Visit for Instances<'_, S> {
+    const ORDERED: bool = true;
+
+    #[inline(always)]
+    fn tcull(&self) -> f32 {
+        // An any-hit query culls at tmax; `hit.t` stays tmax for it.
+        let t = if self.any { self.ray.tmax } else { self.hit.t };
+        pad_up(t) + self.slack
+    }
+
+    #[inline(always)]
+    fn leaf(&mut self, first: u32, count: u32, cost: &mut RayCost) -> bool {
+        let ids = &self.accel.tlas.instance_ids[first as usize..(first + count) as usize];
+        for &inst in ids {
+            if self.instance(inst, cost) {
+                return true;
             }
         }
-        if sp == 0 {
-            return false;
+        false
+    }
+}
+
+/// The BLAS level: leaves are triangles of one instance's mesh, tested
+/// `S::LANES` at a time (`tri8`).
+struct Triangles<'a, S: Simd> {
+    s: S,
+    accel: &'a Accel,
+    blas: &'a Blas,
+    tri: TriRay<S>,
+    tmax: f32,
+    slack: f32,
+    inst: u32,
+    hit: &'a mut Hit,
+    any: bool,
+    found: bool,
+}
+
+impl<S: Simd> Visit for Triangles<'_, S> {
+    const ORDERED: bool = true;
+
+    #[inline(always)]
+    fn tcull(&self) -> f32 {
+        // Cull only boxes whose triangles cannot reach the closest t even
+        // with their rounding error (`slack`), as the brute force would.
+        let t = if self.any { self.tmax } else { self.hit.t };
+        pad_up(t) + self.slack
+    }
+
+    #[inline(always)]
+    fn leaf(&mut self, first: u32, count: u32, cost: &mut RayCost) -> bool {
+        let (s, blas) = (self.s, self.blas);
+        let end = (first + count) as usize;
+        let mut g = first as usize;
+        cost.triangles += count;
+        while g < end {
+            let lanes = (end - g).min(S::LANES);
+            let active = s.mask((1u32 << lanes) - 1);
+            let tmax = if self.any { self.tmax } else { self.hit.t };
+            let (ok, t, u, v) = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active);
+            let mut bits = ok.bits();
+            if bits != 0 {
+                let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
+                while bits != 0 {
+                    let k = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let i = g + k;
+                    if self.any {
+                        if alpha_passes(self.accel, blas, i, u[k], v[k]) {
+                            self.found = true;
+                            return true;
+                        }
+                        continue;
+                    }
+                    let key = ((self.inst as u64) << 32) | blas.primitive_ids[i] as u64;
+                    if self.hit.is_beaten_by(t[k], key) && alpha_passes(self.accel, blas, i, u[k], v[k]) {
+                        *self.hit =
+                            Hit { t: t[k], instance: self.inst, primitive: blas.primitive_ids[i], u: u[k], v: v[k] };
+                    }
+                }
+            }
+            g += S::LANES;
         }
-        sp -= 1;
-        node = stack[sp];
+        false
+    }
+}
+
+/// An any-hit walk takes children in the order they come.
+struct AnyOrder<'a, 'b, S: Simd>(&'a mut Triangles<'b, S>);
+
+impl<S: Simd> Visit for AnyOrder<'_, '_, S> {
+    const ORDERED: bool = false;
+
+    #[inline(always)]
+    fn tcull(&self) -> f32 {
+        self.0.tcull()
+    }
+
+    #[inline(always)]
+    fn leaf(&mut self, first: u32, count: u32, cost: &mut RayCost) -> bool {
+        self.0.leaf(first, count, cost)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::Vec3;
+
+    use super::*;
+    use crate::accel::BuildSettings;
+    use crate::scene::procedural::default_scene;
+
+    /// Every SIMD level of the wide kernel (8 lanes, 2x4 lanes, the portable
+    /// lanes) gives bit-identical hits, occlusion and work counts.
+    #[test]
+    fn every_simd_level_gives_the_same_answers() {
+        let scene = default_scene();
+        let accel = Accel::build(&scene, &BuildSettings::default());
+        let cam = &scene.cameras[0];
+        let b = accel.bounds();
+        let mut x = 0x9E37_79B9u32;
+        let mut f = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            (x >> 8) as f32 / (1 << 24) as f32
+        };
+        let mut rays = Vec::new();
+        for i in 0..4000 {
+            let (sx, sy) = (f() * 2.0 - 1.0, f() * 2.0 - 1.0);
+            rays.push(Ray::new(cam.position, cam.ray_direction(sx, sy, 16.0 / 9.0), 0.0, f32::INFINITY));
+            // Random segments inside the scene bounds, some axis-aligned.
+            let o = b.min + (b.max - b.min) * Vec3::new(f(), f(), f());
+            let p = b.min + (b.max - b.min) * Vec3::new(f(), f(), f());
+            let d = if i % 7 == 0 { Vec3::new(0.0, -(p - o).length(), 0.0) } else { p - o };
+            rays.push(Ray::new(o, d, 0.0, 1.0));
+        }
+        let run = |level: Level| {
+            let mut hits = vec![Hit::MISS; rays.len()];
+            let mut occ = vec![false; rays.len()];
+            let mut c1 = vec![RayCost::default(); rays.len()];
+            let mut c2 = vec![RayCost::default(); rays.len()];
+            closest_batch(&accel, level, &rays, &mut hits, Some(&mut c1));
+            occluded_batch(&accel, level, &rays, &mut occ, Some(&mut c2));
+            let hits: Vec<_> = hits.iter().map(|h| (h.t.to_bits(), h.instance, h.primitive, h.u.to_bits())).collect();
+            (hits, occ, c1, c2)
+        };
+        let reference = run(Level::Soft);
+        assert!(reference.0.iter().filter(|h| h.1 != u32::MAX).count() > 1000, "enough hits to compare");
+        for level in [Level::Sse41, Level::Avx2, Level::Avx512] {
+            if level.available() {
+                assert!(run(level) == reference, "level {level}");
+            }
+        }
     }
 }
