@@ -302,6 +302,19 @@ impl AutoScale {
         self.scale = self.scale.clamp(min, max);
         self.scale
     }
+
+    /// Jumps straight to the scale that a frame of `frame_ms` traced at
+    /// `frame_scale` predicts for the target (cost ~ scale²): used when a
+    /// still view starts to move (its last frame was at full scale) and when
+    /// a moving frame is given up as late (`frame_ms` is then a lower bound).
+    pub fn jump(&mut self, frame_ms: f32, frame_scale: f32, target_ms: f32, min: f32, max: f32) -> f32 {
+        if frame_ms > 0.0 && target_ms > 0.0 && frame_scale > 0.0 {
+            let ideal = frame_scale * (target_ms / frame_ms).sqrt();
+            self.scale = (ideal.min(self.scale) * 32.0).floor() / 32.0;
+        }
+        self.scale = self.scale.clamp(min, max);
+        self.scale
+    }
 }
 
 #[cfg(test)]
@@ -396,6 +409,11 @@ mod tests {
             a.update(1.0, 33.0, 0.25, 0.75);
         }
         assert_eq!(a.scale, 0.75);
+        // A slow still frame predicts the moving scale at once (never above the current one).
+        let mut b = AutoScale { scale: 1.0 };
+        assert_eq!(b.jump(33.0 * 16.0, 1.0, 33.0, 0.1, 1.0), 0.25);
+        assert_eq!(b.jump(10.0, 1.0, 33.0, 0.1, 1.0), 0.25, "fast frames do not raise it");
+        assert_eq!(b.jump(1e6, 1.0, 33.0, 0.2, 1.0), 0.2);
         // Very slow frames stop at the minimum.
         for _ in 0..20 {
             a.update(10_000.0, 33.0, 0.25, 1.0);

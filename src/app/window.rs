@@ -410,6 +410,13 @@ impl App {
         });
         let Some(done) = done else { return };
         if done.cancelled {
+            // A moving frame given up as late: its time so far bounds its cost.
+            if done.moving && self.controls.view.auto_scale {
+                let v = &self.controls.view;
+                let scale = done.width as f32 / self.window_size()[0].max(1) as f32;
+                let ms = done.stats.wall.as_secs_f32() * 1e3;
+                self.auto.jump(ms, scale, v.target_frame_ms, v.min_scale.min(v.resolution_scale), v.resolution_scale);
+            }
             // Its input still waits for a frame that shows it.
             if let Some(t) = done.input_at {
                 self.pending_input = Some(self.pending_input.map_or(t, |p| p.min(t)));
@@ -614,6 +621,17 @@ impl App {
         }
         let motion_key = (self.current.id, self.fly.camera().clone(), self.controls.render.clone());
         if motion_key != self.motion_key {
+            // A still view starts to move: its last frame predicts the scale.
+            if !self.moving(now) && self.controls.view.auto_scale {
+                if let (Some(stats), Some(g)) = (&self.stats, &self.gfx) {
+                    let v = &self.controls.view;
+                    let scale = g.buffer_size[0] as f32 / self.window_size()[0].max(1) as f32;
+                    let ms = stats.wall.as_secs_f32() * 1e3;
+                    let min = v.min_scale.min(v.resolution_scale);
+                    self.auto.scale = v.resolution_scale;
+                    self.auto.jump(ms, scale, v.target_frame_ms, min, v.resolution_scale);
+                }
+            }
             self.motion_key = motion_key;
             self.last_motion = now;
             if let Some(t) = self.input_candidate {
