@@ -170,7 +170,12 @@ impl<S: Simd> Instances<'_, S> {
         // before tmin may still come out inside [tmin, tmax] (found by
         // fuzz/traverse).
         let boxes = BoxRay::new(self.s, &self.pre, self.pre.tmin - slack, grow);
-        walk(self.s, &self.accel.tlas.wide, &boxes, BoxTest::Entry, self, cost);
+        let (s, tlas) = (self.s, &self.accel.tlas.wide);
+        if self.any {
+            walk(s, tlas, &boxes, BoxTest::Entry, &mut Unordered(self), cost);
+        } else {
+            walk(s, tlas, &boxes, BoxTest::Entry, self, cost);
+        }
     }
 
     /// Traces instance `inst`'s BLAS; true when an any-hit query is done.
@@ -193,7 +198,7 @@ impl<S: Simd> Instances<'_, S> {
             found: false,
         };
         if self.any {
-            walk(self.s, &blas.wide, &boxes, BoxTest::Depth, &mut AnyOrder(&mut tris), cost);
+            walk(self.s, &blas.wide, &boxes, BoxTest::Depth, &mut Unordered(&mut tris), cost);
         } else {
             walk(self.s, &blas.wide, &boxes, BoxTest::Depth, &mut tris, cost);
         }
@@ -288,10 +293,11 @@ impl<S: Simd> Visit for Triangles<'_, S> {
     }
 }
 
-/// An any-hit walk takes children in the order they come.
-struct AnyOrder<'a, 'b, S: Simd>(&'a mut Triangles<'b, S>);
+/// Any-hit walks take children in the order they come (nothing is gained
+/// by finding the nearest blocker first).
+struct Unordered<'a, V>(&'a mut V);
 
-impl<S: Simd> Visit for AnyOrder<'_, '_, S> {
+impl<V: Visit> Visit for Unordered<'_, V> {
     const ORDERED: bool = false;
 
     #[inline(always)]
