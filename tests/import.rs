@@ -20,15 +20,9 @@ use serde_json::{json, Value};
 // Helpers
 // ---------------------------------------------------------------------------
 
-fn scenes_dir() -> Option<PathBuf> {
-    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/scenes"));
-    if p.is_dir() {
-        Some(p)
-    } else {
-        eprintln!("../shared/scenes not found; skipping");
-        None
-    }
-}
+mod resources;
+
+use resources::scenes_dir;
 
 /// Every .gltf/.glb under `dir` (all variants), sorted.
 fn scene_files(dir: &Path) -> Vec<PathBuf> {
@@ -48,9 +42,10 @@ fn scene_files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
+/// A file of the shared scenes, loaded; a missing file fails the test
+/// (see `resources`).
 fn shared(rel: &str) -> Option<Scene> {
-    let dir = scenes_dir()?;
-    let path = dir.join(rel);
+    let path = resources::scene_file(rel)?;
     Some(load(&path, &LoadOptions::default()).unwrap_or_else(|e| panic!("{e}")))
 }
 
@@ -225,6 +220,7 @@ impl Drop for TempDir {
 /// reason that must appear in the error. None at present: every file loads.
 const REFUSED: &[(&str, &str)] = &[];
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn every_shared_scene_loads_and_matches_the_index() {
     let Some(dir) = scenes_dir() else { return };
@@ -277,6 +273,7 @@ fn every_shared_scene_loads_and_matches_the_index() {
     assert!(rows >= 40, "parsed only {rows} INDEX rows");
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn selected_counts() {
     let Some(s) = shared("SimpleInstancing/glTF-Binary/SimpleInstancing.glb") else {
@@ -311,6 +308,7 @@ fn selected_counts() {
     assert_eq!(s.instances.len(), 2, "one mesh shared by two nodes");
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn sponza_cameras_textures_and_progress() {
     let Some(dir) = scenes_dir() else { return };
@@ -347,6 +345,7 @@ fn sponza_cameras_textures_and_progress() {
     assert!(s.warnings.is_empty(), "{:?}", s.warnings);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn cameras_file_keeps_perspective_and_warns_about_orthographic() {
     let Some(s) = shared("Cameras/glTF/Cameras.gltf") else {
@@ -357,6 +356,7 @@ fn cameras_file_keeps_perspective_and_warns_about_orthographic() {
     assert!(s.warnings.iter().any(|w| w.contains("orthographic")), "{:?}", s.warnings);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn materials_from_shared_scenes() {
     let Some(s) = shared("UnlitTest/glTF/UnlitTest.gltf") else {
@@ -403,6 +403,7 @@ fn materials_from_shared_scenes() {
     assert!(s.meshes.iter().any(|m| !m.colors.is_empty()));
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn primitive_modes_sparse_and_default_material() {
     let Some(s) = shared("MeshPrimitiveModes/glTF/MeshPrimitiveModes.gltf") else {

@@ -13,8 +13,9 @@
 //! once, reported statistics (SAH cost, depth, leaves) equal to recomputed
 //! ones, depth <= MAX_DEPTH, and the same tree on 1 and 2 threads.
 //!
-//! Shared scenes are skipped, with a printed message, when
-//! `../shared/scenes` is absent.
+//! Needs the shared scenes (`RAYPACK_SCENES`, else `../shared/scenes`) for
+//! every case but the default scene: a missing scene fails the test unless
+//! `RAYPACK_ALLOW_SKIP=1`.
 
 mod common;
 
@@ -251,22 +252,27 @@ fn invariants_case(i: usize) {
 fn oracle_default_scene() {
     oracle_case(0);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn oracle_sponza() {
     oracle_case(1);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn oracle_damaged_helmet() {
     oracle_case(2);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn oracle_simple_instancing() {
     oracle_case(3);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn oracle_negative_scale() {
     oracle_case(4);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn oracle_metal_rough_spheres() {
     oracle_case(5);
@@ -276,22 +282,27 @@ fn oracle_metal_rough_spheres() {
 fn invariants_default_scene() {
     invariants_case(0);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn invariants_sponza() {
     invariants_case(1);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn invariants_damaged_helmet() {
     invariants_case(2);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn invariants_simple_instancing() {
     invariants_case(3);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn invariants_negative_scale() {
     invariants_case(4);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn invariants_metal_rough_spheres() {
     invariants_case(5);

@@ -7,10 +7,12 @@
 //! Results must be identical: same instance and primitive, t and
 //! barycentrics to the bit, the same occlusion answer.
 //!
-//! Shared scenes are skipped, with a printed message, when
-//! `../shared/scenes` is absent.
+//! Needs the shared scenes (`RAYPACK_SCENES`, else `../shared/scenes`) for
+//! every case but the default scene: a missing scene fails the test unless
+//! `RAYPACK_ALLOW_SKIP=1`.
 
-use std::path::{Path, PathBuf};
+mod resources;
+
 use std::sync::OnceLock;
 use std::time::Instant;
 
@@ -35,10 +37,6 @@ const SCENES: [(&str, Option<&str>); 6] = [
     ("MetalRoughSpheresNoTextures", Some("MetalRoughSpheresNoTextures/glTF-Binary/MetalRoughSpheresNoTextures.glb")),
 ];
 
-fn shared_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes")
-}
-
 static WORLDS: [OnceLock<Option<World>>; 6] = [const { OnceLock::new() }; 6];
 
 fn world(i: usize) -> Option<&'static World> {
@@ -48,11 +46,7 @@ fn world(i: usize) -> Option<&'static World> {
             let scene = match path {
                 None => default_scene(),
                 Some(p) => {
-                    let full = shared_dir().join(p);
-                    if !full.exists() {
-                        println!("SKIP {name}: {} not found (no ../shared/scenes)", full.display());
-                        return None;
-                    }
+                    let full = resources::scene_file(p)?;
                     scene::load(&full, &Default::default()).unwrap_or_else(|e| panic!("{name}: {e}"))
                 }
             };
@@ -294,26 +288,31 @@ fn modes_match_single_default_scene() {
     scene_case(0, 20_000);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn modes_match_single_sponza() {
     scene_case(1, 6_000);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn modes_match_single_damaged_helmet() {
     scene_case(2, 6_000);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn modes_match_single_simple_instancing() {
     scene_case(3, 10_000);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn modes_match_single_negative_scale() {
     scene_case(4, 10_000);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn modes_match_single_metal_rough_spheres() {
     scene_case(5, 6_000);
@@ -362,11 +361,7 @@ fn render_png_case(i: usize) {
     let scene_arg = match path {
         None => None,
         Some(p) => {
-            let full = shared_dir().join(p);
-            if !full.exists() {
-                println!("SKIP {name} PNG: {} not found (no ../shared/scenes)", full.display());
-                return;
-            }
+            let Some(full) = resources::scene_file(p) else { return };
             Some(full.to_string_lossy().into_owned())
         }
     };
@@ -403,6 +398,7 @@ fn render_png_identical_in_every_mode_default_scene() {
     render_png_case(0);
 }
 
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn render_png_identical_in_every_mode_sponza() {
     render_png_case(1);

@@ -26,8 +26,9 @@
 //! random directions. "Edge": random rays aimed exactly at vertices and
 //! edges, doubtful by construction: only the allowed-answer check applies.
 //!
-//! Shared scenes are skipped, with a printed message, when
-//! `../shared/scenes` is absent.
+//! Needs the shared scenes (`RAYPACK_SCENES`, else `../shared/scenes`) for
+//! every case but the default scene: a missing scene fails the test unless
+//! `RAYPACK_ALLOW_SKIP=1`.
 
 mod common;
 
@@ -381,18 +382,22 @@ fn reference_case(i: usize) {
 fn reference_default_scene() {
     reference_case(0);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn reference_sponza() {
     reference_case(1);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn reference_damaged_helmet() {
     reference_case(2);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn reference_simple_instancing() {
     reference_case(3);
 }
+/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn reference_negative_scale() {
     reference_case(4);

@@ -1,7 +1,9 @@
 //! Rendering tests: the render plan's skips (proved by ray counts),
 //! analytic images, determinism, and golden images.
 
-use std::path::{Path, PathBuf};
+mod resources;
+
+use std::path::Path;
 
 use glam::{Affine3A, Vec2, Vec3, Vec4};
 use raypack::accel::BuildSettings;
@@ -227,16 +229,6 @@ fn renders_are_deterministic_across_runs_and_thread_counts() {
     assert_eq!(a, c, "tile size changes nothing");
 }
 
-fn shared_scenes() -> Option<PathBuf> {
-    let p = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/scenes"));
-    if p.is_dir() {
-        Some(p.to_path_buf())
-    } else {
-        eprintln!("../shared/scenes not found; skipping the shared-scene golden image");
-        None
-    }
-}
-
 /// Compares with a stored PNG (sRGB8): at most 0.5 % of pixels may differ by
 /// more than 2 levels (libm differences across machines), none by more than 64.
 /// `RAYPACK_BLESS=1` rewrites the reference.
@@ -270,11 +262,12 @@ fn golden_default_scene() {
     check_golden("default_160x90.png", &f);
 }
 
+/// Needs the shared scene DamagedHelmet (a missing one fails the test;
+/// `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn golden_damaged_helmet() {
-    let Some(root) = shared_scenes() else { return };
-    let scene = raypack::scene::load(&root.join("DamagedHelmet/glTF-Binary/DamagedHelmet.glb"), &Default::default())
-        .expect("DamagedHelmet loads");
+    let Some(path) = resources::scene_file("DamagedHelmet/glTF-Binary/DamagedHelmet.glb") else { return };
+    let scene = raypack::scene::load(&path, &Default::default()).expect("DamagedHelmet loads");
     let w = world(scene);
     let cam = Camera::framing(&w.scene.bounds());
     let settings = small(96, 96);

@@ -12,7 +12,9 @@
 //! 5. quits on Escape, writing the screenshot.
 //!
 //! Needs: xvfb mesa-vulkan-drivers libvulkan1 xdotool python3-xlib (see .ci/run).
-//! Skips, with a message, only when Xvfb cannot be started.
+//! Fails when Xvfb cannot be started, unless `RAYPACK_ALLOW_SKIP=1`.
+
+mod resources;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -238,14 +240,17 @@ fn assert_not_blank(path: &Path) {
     assert!(lit as f64 > 0.2 * n, "{}: mostly black", path.display());
 }
 
+/// Needs a display: starts Xvfb (a failure to start fails the test;
+/// `RAYPACK_ALLOW_SKIP=1` skips it).
 #[test]
 fn viewer_end_to_end() {
     let xvfb = match start_xvfb() {
         Ok(x) => x,
         Err(why) => {
-            println!("SKIPPED viewer_end_to_end: Xvfb cannot start: {why}");
-            eprintln!("SKIPPED viewer_end_to_end: Xvfb cannot start: {why}");
-            return;
+            let how = "install xvfb mesa-vulkan-drivers libvulkan1 xdotool python3-xlib libxkbcommon-x11-0 \
+                       x11-utils (what .ci/run installs)";
+            return resources::missing(&format!("needs a virtual display, and Xvfb cannot start: {why}"), how)
+                .unwrap_or(());
         }
     };
     let display = xvfb.display.clone();

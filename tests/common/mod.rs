@@ -6,8 +6,11 @@
 //! uses a different subset, hence the `dead_code` allowance.
 #![allow(dead_code)]
 
+#[path = "../resources/mod.rs"]
+pub mod resources;
+
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use glam::{Affine3A, DVec3, Vec3};
 use rayon::prelude::*;
@@ -244,24 +247,10 @@ pub fn camera_of(scene: &Scene) -> Camera {
 
 // ---------------------------------------------------------------- shared scenes
 
-/// `/work/shared/scenes`, located relative to the crate.
-pub fn shared_scenes_dir() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/scenes"))
-}
-
-/// Loads a scene from the shared folder, or prints why it is skipped.
+/// Loads a file of the shared scenes, which the calling test needs: a
+/// missing file fails the test (see `resources`).
 pub fn load_shared(rel: &str) -> Option<Scene> {
-    let dir = shared_scenes_dir();
-    let path = dir.join(rel);
-    if !dir.is_dir() {
-        println!("SKIP {rel}: the shared scene folder {} is absent", dir.display());
-        return None;
-    }
-    if !path.is_file() {
-        println!("SKIP {rel}: {} is absent", path.display());
-        return None;
-    }
-    Some(load_path(&path))
+    Some(load_path(&resources::scene_file(rel)?))
 }
 
 fn load_path(path: &Path) -> Scene {
