@@ -600,7 +600,7 @@ impl<S: Simd> Pick<S> for Mixed<S::M> {
 }
 
 /// Lanes hit in the interval, and their t, u, v.
-type Candidates<S> = (<S as Simd>::M, <S as Simd>::F, <S as Simd>::F, <S as Simd>::F);
+pub(crate) type Candidates<S> = (<S as Simd>::M, <S as Simd>::F, <S as Simd>::F, <S as Simd>::F);
 
 /// The watertight test of one triangle against the lanes in `active`:
 /// the lanes hit in `[tmin, tmax]`, and t, u, v. Per lane exactly
@@ -617,29 +617,46 @@ fn woop<S: Simd, P: Pick<S>>(
     let (a0, a1, a2) = p.pick(s, &tri[0]);
     let (b0, b1, b2) = p.pick(s, &tri[1]);
     let (c0, c1, c2) = p.pick(s, &tri[2]);
-    let (akx, aky, akz) = (a0 - r.okx, a1 - r.oky, a2 - r.okz);
-    let (bkx, bky, bkz) = (b0 - r.okx, b1 - r.oky, b2 - r.okz);
-    let (ckx, cky, ckz) = (c0 - r.okx, c1 - r.oky, c2 - r.okz);
-    let ax = akx - r.sx * akz;
-    let ay = aky - r.sy * akz;
-    let bx = bkx - r.sx * bkz;
-    let by = bky - r.sy * bkz;
-    let cx = ckx - r.sx * ckz;
-    let cy = cky - r.sy * ckz;
+    let rel = [
+        [a0 - r.okx, a1 - r.oky, a2 - r.okz],
+        [b0 - r.okx, b1 - r.oky, b2 - r.okz],
+        [c0 - r.okx, c1 - r.oky, c2 - r.okz],
+    ];
+    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, tmax, active)
+}
+
+/// The watertight test on the three vertices relative to the ray origin,
+/// in the ray's (kx, ky, kz) order, with its shear `[sx, sy, sz]`: the
+/// lanes hit in `[tmin, tmax]`, and t, u, v, or None when no active lane's
+/// edge functions agree in sign. Per lane exactly the operations of
+/// `triangle::intersect`, in its order, whatever a lane holds (a ray of a
+/// packet or a triangle of a leaf).
+#[inline(always)]
+pub(crate) fn woop_sheared<S: Simd>(
+    s: S,
+    rel: [[S::F; 3]; 3],
+    [sx, sy, sz]: [S::F; 3],
+    tmin: S::F,
+    tmax: S::F,
+    active: S::M,
+) -> Option<Candidates<S>> {
+    let [a, b, c] = rel;
+    let ax = a[0] - sx * a[2];
+    let ay = a[1] - sy * a[2];
+    let bx = b[0] - sx * b[2];
+    let by = b[1] - sy * b[2];
+    let cx = c[0] - sx * c[2];
+    let cy = c[1] - sy * c[2];
     let mut u = cx * by - cy * bx;
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;
     let zero = s.splat(0.0);
     let z = (u.eq(zero) | v.eq(zero) | w.eq(zero)) & active;
     if z.any() {
-        let mut ua = u.to_array();
-        let mut va = v.to_array();
-        let mut wa = w.to_array();
+        let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
         let e = [ax.to_array(), ay.to_array(), bx.to_array(), by.to_array(), cx.to_array(), cy.to_array()];
         edges_f64(z.bits(), &e, &mut ua, &mut va, &mut wa);
-        u = s.load(&ua);
-        v = s.load(&va);
-        w = s.load(&wa);
+        (u, v, w) = (s.load(&ua), s.load(&va), s.load(&wa));
     }
     let neg = u.lt(zero) | v.lt(zero) | w.lt(zero);
     let pos = u.gt(zero) | v.gt(zero) | w.gt(zero);
@@ -648,13 +665,13 @@ fn woop<S: Simd, P: Pick<S>>(
         return None;
     }
     let det = u + v + w;
-    let az = r.sz * akz;
-    let bz = r.sz * bkz;
-    let cz = r.sz * ckz;
+    let az = sz * a[2];
+    let bz = sz * b[2];
+    let cz = sz * c[2];
     let t_scaled = u * az + v * bz + w * cz;
     let inv_det = s.splat(1.0) / det;
     let t = t_scaled * inv_det;
-    let ok = inside.and_not(det.eq(zero)) & t.ge(r.tmin) & t.le(tmax);
+    let ok = inside.and_not(det.eq(zero)) & t.ge(tmin) & t.le(tmax);
     Some((ok, t, v * inv_det, w * inv_det))
 }
 
@@ -662,7 +679,7 @@ fn woop<S: Simd, P: Pick<S>>(
 /// (lanes in `bits`), as `triangle::intersect` does.
 #[cold]
 #[inline(never)]
-pub(crate) fn edges_f64(bits: u32, e: &[[f32; 16]; 6], u: &mut [f32; 16], v: &mut [f32; 16], w: &mut [f32; 16]) {
+fn edges_f64(bits: u32, e: &[[f32; 16]; 6], u: &mut [f32; 16], v: &mut [f32; 16], w: &mut [f32; 16]) {
     let f = |ax: f32, ay: f32, bx: f32, by: f32| (ax as f64 * by as f64 - ay as f64 * bx as f64) as f32;
     for_bits(bits, |k| {
         let (ax, ay, bx, by, cx, cy) = (e[0][k], e[1][k], e[2][k], e[3][k], e[4][k], e[5][k]);

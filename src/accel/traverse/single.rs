@@ -265,9 +265,8 @@ impl<S: Simd> Visit for Triangles<'_, S> {
             let lanes = (end - g).min(S::LANES);
             let active = s.mask((1u32 << lanes) - 1);
             let tmax = if self.any { self.tmax } else { self.hit.t };
-            let (ok, t, u, v) = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active);
-            let mut bits = ok.bits();
-            if bits != 0 {
+            if let Some((ok, t, u, v)) = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active) {
+                let mut bits = ok.bits();
                 let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
                 while bits != 0 {
                     let k = bits.trailing_zeros() as usize;

@@ -8,10 +8,10 @@
 //! exactly zero are recomputed in f64 as there, so the hits (t, u, v) are
 //! bit-identical to `triangle::intersect`'s.
 
-use super::lanes::edges_f64;
+use super::lanes::{woop_sheared, Candidates};
 use crate::accel::triangle::RayPre;
 use crate::accel::wide::TriangleSoa;
-use crate::simd::{Float, Mask, Simd};
+use crate::simd::Simd;
 
 /// The per-ray constants of the test, splatted: the origin and the shear
 /// in the ray's (kx, ky, kz) frame.
@@ -48,7 +48,7 @@ impl<S: Simd> TriRay<S> {
 }
 
 /// Tests triangles `first..first + S::LANES` (lanes set in `active`) with
-/// `tmax`; returns the hit lanes with their t, u and v.
+/// `tmax`; returns the hit lanes with their t, u and v (None: no hit).
 #[inline(always)]
 pub fn intersect_lanes<S: Simd>(
     s: S,
@@ -57,7 +57,7 @@ pub fn intersect_lanes<S: Simd>(
     first: usize,
     tmax: f32,
     active: S::M,
-) -> (S::M, S::F, S::F, S::F) {
+) -> Option<Candidates<S>> {
     let c = &soa.coords;
     let mut rel = [[s.splat(0.0); 3]; 3];
     for vertex in 0..3 {
@@ -65,37 +65,5 @@ pub fn intersect_lanes<S: Simd>(
             rel[vertex][j] = s.load(&c[r.rows[vertex][j]][first..]) - r.o[j];
         }
     }
-    let [a, b, cc] = rel;
-    let ax = a[0] - r.sx * a[2];
-    let ay = a[1] - r.sy * a[2];
-    let bx = b[0] - r.sx * b[2];
-    let by = b[1] - r.sy * b[2];
-    let cx = cc[0] - r.sx * cc[2];
-    let cy = cc[1] - r.sy * cc[2];
-    let mut u = cx * by - cy * bx;
-    let mut v = ax * cy - ay * cx;
-    let mut w = bx * ay - by * ax;
-    let zero = s.splat(0.0);
-    let z = (u.eq(zero) | v.eq(zero) | w.eq(zero)) & active;
-    if z.any() {
-        let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
-        let e = [ax.to_array(), ay.to_array(), bx.to_array(), by.to_array(), cx.to_array(), cy.to_array()];
-        edges_f64(z.bits(), &e, &mut ua, &mut va, &mut wa);
-        (u, v, w) = (s.load(&ua), s.load(&va), s.load(&wa));
-    }
-    let neg = u.lt(zero) | v.lt(zero) | w.lt(zero);
-    let pos = u.gt(zero) | v.gt(zero) | w.gt(zero);
-    let inside = active.and_not(neg & pos);
-    if !inside.any() {
-        return (inside, zero, zero, zero);
-    }
-    let det = u + v + w;
-    let az = r.sz * a[2];
-    let bz = r.sz * b[2];
-    let cz = r.sz * cc[2];
-    let t_scaled = u * az + v * bz + w * cz;
-    let inv_det = s.splat(1.0) / det;
-    let t = t_scaled * inv_det;
-    let ok = inside.and_not(det.eq(zero)) & t.ge(r.tmin) & t.le(s.splat(tmax));
-    (ok, t, v * inv_det, w * inv_det)
+    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, s.splat(tmax), active)
 }
