@@ -19,9 +19,9 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod accel;
-pub mod app;
 pub mod bench;
 pub mod config;
+pub mod geom;
 pub mod panic;
 pub mod rayfile;
 pub mod reference;

@@ -1,5 +1,9 @@
 //! The `raypack` command line: view (default) | render | stats | raycast.
 
+// `!(x > 0.0)` is the NaN-rejecting test this crate relies on throughout.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+mod app;
 mod cli;
 
 use std::process::ExitCode;

@@ -77,7 +77,7 @@ fn random_rays(world: &World, oracle: &Oracle, n: usize, seed: u64) -> Vec<Ray> 
     let mut rng = Rng::new(seed);
     let b = world.accel.bounds();
     let pad = b.diagonal() * 0.1;
-    let outer = raypack::accel::Aabb { min: b.min - pad, max: b.max + pad };
+    let outer = raypack::geom::Aabb { min: b.min - pad, max: b.max + pad };
     let diag = b.diagonal().length();
     (0..n)
         .map(|_| {

@@ -38,7 +38,8 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use common::*;
-use raypack::accel::{Aabb, Hit, Ray};
+use raypack::accel::{Hit, Ray};
+use raypack::geom::Aabb;
 use raypack::reference::{Doubt, Judged, Reference};
 use raypack::render::tiles::record_rays;
 use raypack::render::{Mode, Modes, RayKind, RenderSettings, World};

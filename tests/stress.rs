@@ -14,8 +14,9 @@ use rayon::prelude::*;
 
 use common::*;
 use raypack::accel::traverse::single;
-use raypack::accel::triangle::{intersect, is_degenerate, RayPre};
-use raypack::accel::{Aabb, BuildSettings, Hit, Ray};
+use raypack::accel::triangle::{intersect, RayPre};
+use raypack::accel::{BuildSettings, Hit, Ray};
+use raypack::geom::{is_degenerate, Aabb};
 use raypack::render::shade::{offset_origin, spawn_origin, surface};
 use raypack::render::{Mode, World};
 use raypack::scene::{Camera, Mesh};

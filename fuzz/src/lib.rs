@@ -3,11 +3,10 @@
 //! invariant and returns normally otherwise.
 
 use glam::{Affine3A, Vec3};
-use raypack::accel::build::MAX_DEPTH;
-use raypack::accel::bvh::reachable;
 use raypack::accel::traverse::{trace_closest, trace_occluded};
-use raypack::accel::triangle::{intersect, is_degenerate, RayPre};
+use raypack::accel::triangle::{intersect, RayPre};
 use raypack::accel::{Accel, BuildSettings, Hit, Ray};
+use raypack::geom::is_degenerate;
 use raypack::render::{Mode, World};
 use raypack::scene::{Instance, Material, Mesh, Scene};
 
@@ -43,7 +42,7 @@ pub fn gltf_import(data: &[u8]) {
     match raypack::scene::load_from_bytes(data, None, "fuzz.glb", &Default::default()) {
         Ok(scene) => {
             let world = World::new(scene, &BuildSettings::fast());
-            check_accel(&world);
+            check_accel(&world, &BuildSettings::fast());
             let b = world.accel.bounds();
             let c = if b.is_empty() { Vec3::ZERO } else { b.center() };
             let rays: Vec<Ray> = (0..16)
@@ -97,8 +96,8 @@ pub fn scene_from(input: &mut Input, max_tris: usize) -> (Scene, BuildSettings) 
     (scene, settings)
 }
 
-/// Tree invariants of every BLAS and the TLAS.
-pub fn check_accel(world: &World) {
+/// Tree invariants of every BLAS and the TLAS (`Blas::validate`, `Tlas::validate`).
+pub fn check_accel(world: &World, settings: &BuildSettings) {
     let (scene, accel) = (&world.scene, &world.accel);
     for (mesh, blas) in scene.meshes.iter().zip(&accel.blases) {
         let valid = (0..mesh.triangles.len())
@@ -112,38 +111,9 @@ pub fn check_accel(world: &World) {
         ids.sort_unstable();
         ids.dedup();
         assert_eq!(ids.len(), valid);
-        check_nodes(&blas.nodes, blas.triangles.len(), |i| raypack::accel::Aabb::from_points(&blas.triangles[i]));
+        blas.validate(settings).unwrap_or_else(|e| panic!("BLAS: {e}"));
     }
-    let tlas = &accel.tlas;
-    check_nodes(&tlas.nodes, tlas.instance_ids.len(), |i| accel.instances[tlas.instance_ids[i] as usize].world_bounds);
-}
-
-fn check_nodes(nodes: &[raypack::accel::Node], slots: usize, bounds: impl Fn(usize) -> raypack::accel::Aabb) {
-    if nodes.is_empty() {
-        assert_eq!(slots, 0);
-        return;
-    }
-    assert!(nodes.len() < 2 * slots, "{} nodes for {slots}", nodes.len());
-    let mut seen = vec![0u8; slots];
-    let mut stack = vec![(0usize, 1usize)];
-    while let Some((i, depth)) = stack.pop() {
-        assert!(depth <= MAX_DEPTH, "depth {depth}");
-        let n = &nodes[i];
-        let b = n.bounds();
-        if n.is_leaf() {
-            for s in n.left_first as usize..(n.left_first + n.count) as usize {
-                seen[s] += 1;
-                assert!(b.contains(&bounds(s)), "leaf bounds");
-            }
-        } else {
-            for c in [n.left_first as usize, n.left_first as usize + 1] {
-                assert!(b.contains(&nodes[c].bounds()), "child bounds");
-                stack.push((c, depth + 1));
-            }
-        }
-    }
-    assert!(seen.iter().all(|&s| s == 1), "each primitive once");
-    assert_eq!(reachable(nodes).count(), nodes.len());
+    accel.tlas.validate(&accel.instances, settings).unwrap_or_else(|e| panic!("TLAS: {e}"));
 }
 
 /// Every mode gives the same answers (bit for bit).
@@ -173,7 +143,7 @@ pub fn bvh_build(data: &[u8]) {
     let mut input = Input::new(data);
     let (scene, settings) = scene_from(&mut input, 1020);
     let world = World::new(scene, &settings);
-    check_accel(&world);
+    check_accel(&world, &settings);
 }
 
 /// Traversal of arbitrary rays through an arbitrary scene equals the brute

@@ -5,11 +5,10 @@ use std::time::Instant;
 
 use glam::{Vec2, Vec3};
 
-use super::aabb::Aabb;
 use super::build::{build, BuildSettings};
-use super::bvh::{sah_cost, shape, BvhStats, Node};
-use super::triangle::is_degenerate;
+use super::bvh::{sah_cost, shape, validate, validate_stats, BvhStats, Node};
 use super::wide::{Bvh8, TriangleSoa};
+use crate::geom::{is_degenerate, Aabb};
 use crate::scene::{Material, Mesh, TextureRef};
 
 /// What the any-hit alpha test needs of one alpha-tested triangle.
@@ -68,6 +67,27 @@ impl Blas {
             build_time: start.elapsed(),
         };
         Blas { nodes: built.nodes, wide, triangles, soa, primitive_ids, alpha_index, alpha_tris, stats }
+    }
+
+    /// Checks the tree (`bvh::validate` over the stored triangles' boxes), its
+    /// collapsed wide form, the SoA copy (the same coordinates, bit for bit)
+    /// and the reported statistics.
+    pub fn validate(&self, settings: &BuildSettings) -> Result<(), String> {
+        let n = self.triangles.len();
+        if self.primitive_ids.len() != n {
+            return Err(format!("{n} triangles but {} primitive ids", self.primitive_ids.len()));
+        }
+        for (k, c) in self.soa.coords.iter().enumerate() {
+            let (vertex, axis) = (k / 3, k % 3);
+            let same =
+                c.len() >= n && self.triangles.iter().zip(c).all(|(t, x)| t[vertex][axis].to_bits() == x.to_bits());
+            if !same {
+                return Err(format!("SoA coordinate array {k} differs from the triangles"));
+            }
+        }
+        validate(&self.nodes, n, settings.max_leaf(), |i| Aabb::from_points(&self.triangles[i]))?;
+        self.wide.validate(n).map_err(|e| format!("wide tree: {e}"))?;
+        validate_stats(&self.nodes, &self.stats, settings.costs)
     }
 
     pub fn bounds(&self) -> Aabb {

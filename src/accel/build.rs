@@ -10,8 +10,8 @@
 
 use glam::Vec3;
 
-use super::aabb::Aabb;
 use super::bvh::{Node, SahCosts};
+use crate::geom::Aabb;
 
 /// Builder parameters; presets as named constructors.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,7 +41,9 @@ impl BuildSettings {
         BuildSettings { bins: 32, ..Default::default() }
     }
 
-    fn max_leaf(&self) -> usize {
+    /// The leaf size the builder honours (`max_leaf_size` clamped to what a
+    /// wide leaf can hold).
+    pub fn max_leaf(&self) -> usize {
         self.max_leaf_size.clamp(1, super::wide::MAX_LEAF as usize)
     }
 
@@ -273,7 +275,7 @@ impl Node {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::accel::bvh::{reachable, sah_cost, shape};
+    use crate::accel::bvh::{sah_cost, shape, validate};
 
     fn boxes(n: usize, seed: u64) -> (Vec<Aabb>, Vec<Vec3>) {
         let mut s = seed;
@@ -294,22 +296,11 @@ mod tests {
     }
 
     fn check(built: &Built, bounds: &[Aabb], settings: &BuildSettings) {
-        let mut seen = vec![0u32; bounds.len()];
-        for n in reachable(&built.nodes) {
-            let nb = n.bounds();
-            if n.is_leaf() {
-                assert!(n.count as usize <= settings.max_leaf());
-                for &p in &built.order[n.left_first as usize..(n.left_first + n.count) as usize] {
-                    seen[p as usize] += 1;
-                    assert!(nb.contains(&bounds[p as usize]));
-                }
-            } else {
-                assert!(nb.contains(&built.nodes[n.left_first as usize].bounds()));
-                assert!(nb.contains(&built.nodes[n.left_first as usize + 1].bounds()));
-            }
-        }
-        assert!(seen.iter().all(|&s| s == 1), "every primitive exactly once");
-        assert_eq!(reachable(&built.nodes).count(), built.nodes.len(), "no orphan nodes");
+        let leaf_order = |p: usize| bounds[built.order[p] as usize];
+        validate(&built.nodes, bounds.len(), settings.max_leaf(), leaf_order).unwrap();
+        let mut order = built.order.clone();
+        order.sort_unstable();
+        assert!(order.iter().enumerate().all(|(i, &o)| o as usize == i), "the order is a permutation");
     }
 
     #[test]

@@ -2,9 +2,9 @@
 
 use std::time::Duration;
 
+use super::build::MAX_DEPTH;
+use crate::geom::Aabb;
 use glam::Vec3;
-
-use super::aabb::Aabb;
 
 /// A 32-byte BVH node (two per cache line). An interior node (`count == 0`)
 /// has its children at `left_first` and `left_first + 1`; a leaf holds
@@ -95,6 +95,95 @@ pub fn reachable(nodes: &[Node]) -> impl Iterator<Item = &Node> {
         }
         Some(n)
     })
+}
+
+/// Checks the invariants every traversal relies on, for a binary tree whose
+/// leaves index primitives `0..primitives` with boxes `primitive_bounds(i)`:
+/// every node is reached from the root exactly once (no orphan, no shared
+/// child), no box is empty, a node's box contains its children's boxes and
+/// a leaf's box its primitives' boxes, every primitive is in exactly one
+/// leaf of at most `max_leaf`, and the depth fits the traversal stacks
+/// (`build::MAX_DEPTH`). `Bvh8::validate` checks the collapsed tree.
+pub fn validate(
+    nodes: &[Node],
+    primitives: usize,
+    max_leaf: usize,
+    primitive_bounds: impl Fn(usize) -> Aabb,
+) -> Result<(), String> {
+    if nodes.is_empty() {
+        return if primitives == 0 { Ok(()) } else { Err(format!("no nodes over {primitives} primitives")) };
+    }
+    let mut covered = vec![0u8; primitives];
+    let mut reached = vec![false; nodes.len()];
+    let mut stack = vec![(0usize, 1usize)];
+    while let Some((i, depth)) = stack.pop() {
+        if std::mem::replace(&mut reached[i], true) {
+            return Err(format!("node {i} reached twice"));
+        }
+        if depth > MAX_DEPTH {
+            return Err(format!("node {i} at depth {depth} > MAX_DEPTH {MAX_DEPTH}"));
+        }
+        let n = &nodes[i];
+        let b = n.bounds();
+        if b.is_empty() {
+            return Err(format!("node {i} has empty bounds {b:?}"));
+        }
+        if n.is_leaf() {
+            let (first, end) = (n.left_first as usize, n.left_first as usize + n.count as usize);
+            if n.count as usize > max_leaf {
+                return Err(format!("leaf {i} holds {} > {max_leaf} primitives", n.count));
+            }
+            if end > primitives {
+                return Err(format!("leaf {i} range {first}..{end} beyond {primitives} primitives"));
+            }
+            for (p, c) in covered.iter_mut().enumerate().take(end).skip(first) {
+                *c = c.saturating_add(1);
+                let pb = primitive_bounds(p);
+                if !b.contains(&pb) {
+                    return Err(format!("leaf {i} {b:?} does not contain primitive {p} {pb:?}"));
+                }
+            }
+        } else {
+            let l = n.left_first as usize;
+            if l == 0 || l + 1 >= nodes.len() {
+                return Err(format!("node {i} children {l},{} out of {} nodes", l + 1, nodes.len()));
+            }
+            for c in [l, l + 1] {
+                let cb = nodes[c].bounds();
+                if !b.contains(&cb) {
+                    return Err(format!("node {i} {b:?} does not contain child {c} {cb:?}"));
+                }
+                stack.push((c, depth + 1));
+            }
+        }
+    }
+    if let Some(i) = reached.iter().position(|r| !r) {
+        return Err(format!("node {i} is unreachable"));
+    }
+    if let Some(p) = covered.iter().position(|&c| c != 1) {
+        return Err(format!("primitive {p} is in {} leaves", covered[p]));
+    }
+    Ok(())
+}
+
+/// The reported statistics of a tree are those of its nodes (`stats.nodes`,
+/// depth and leaves as `shape` counts them, the SAH cost bit for bit).
+pub fn validate_stats(nodes: &[Node], stats: &BvhStats, costs: SahCosts) -> Result<(), String> {
+    let (depth, leaves) = shape(nodes);
+    let sah = sah_cost(nodes, costs);
+    if (stats.nodes, stats.depth, stats.leaves) != (nodes.len(), depth, leaves) {
+        return Err(format!(
+            "stats say {} nodes, depth {}, {} leaves; the tree has {}, {depth}, {leaves}",
+            stats.nodes,
+            stats.depth,
+            stats.leaves,
+            nodes.len()
+        ));
+    }
+    if stats.sah_cost.to_bits() != sah.to_bits() {
+        return Err(format!("stats say SAH cost {}, the tree's is {sah}", stats.sah_cost));
+    }
+    Ok(())
 }
 
 /// Depth and leaf count of a tree.

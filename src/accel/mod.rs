@@ -2,7 +2,6 @@
 //! mesh and a TLAS over the instances that place them, plus the traversal
 //! kernels that trace rays through it.
 
-pub mod aabb;
 pub mod blas;
 pub mod build;
 pub mod bvh;
@@ -16,13 +15,13 @@ use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 
-pub use aabb::Aabb;
 pub use blas::Blas;
 pub use build::BuildSettings;
 pub use bvh::{BvhStats, Node};
 pub use ray::{Hit, Ray, RayCost};
 pub use tlas::{AccelInstance, Tlas};
 
+use crate::geom::Aabb;
 use crate::scene::{Scene, Texture};
 
 /// The acceleration structure of a scene.

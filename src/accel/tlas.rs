@@ -8,11 +8,12 @@ use std::time::Instant;
 
 use glam::{Affine3A, DMat3, DVec3, Vec3};
 
-use super::aabb::Aabb;
 use super::build::{build, BuildSettings};
-use super::bvh::{sah_cost, shape, BvhStats, Node};
+use super::bvh::{sah_cost, shape, validate, validate_stats, BvhStats, Node};
 use super::ray::Ray;
 use super::wide::Bvh8;
+use crate::geom::numerics::gamma64;
+use crate::geom::Aabb;
 
 /// An instance as the traversal sees it.
 #[derive(Clone, Debug)]
@@ -97,10 +98,7 @@ impl AccelInstance {
 /// instances) could be culled by a TLAS box that rounding left a few ulps
 /// short (found by tests/oracle.rs on SimpleInstancing and Sponza).
 fn transform_error(m: &Affine3A, w: &Affine3A, object: &Aabb, world: &Aabb) -> (Aabb, f32) {
-    let g = |n: f64| {
-        let e = n * f64::from(f32::EPSILON) * 0.5;
-        e / (1.0 - e)
-    };
+    let g = gamma64;
     let (mm, wm) = (m.matrix3.as_dmat3(), w.matrix3.as_dmat3());
     let (t, wt) = (DVec3::from(Vec3::from(m.translation)), DVec3::from(Vec3::from(w.translation)));
     let residual = (mm * wm - DMat3::IDENTITY).abs();
@@ -161,5 +159,17 @@ impl Tlas {
         let instance_ids = built.order.iter().map(|&o| ids[o as usize]).collect();
         let wide = Bvh8::collapse(&built.nodes);
         Tlas { nodes: built.nodes, wide, instance_ids, stats }
+    }
+
+    /// Checks the tree over its instances' grown world bounds (one instance
+    /// per leaf), its collapsed wide form and the reported statistics.
+    pub fn validate(&self, instances: &[AccelInstance], settings: &BuildSettings) -> Result<(), String> {
+        let n = self.instance_ids.len();
+        if let Some(&i) = self.instance_ids.iter().find(|&&i| i as usize >= instances.len()) {
+            return Err(format!("instance id {i} out of {}", instances.len()));
+        }
+        validate(&self.nodes, n, 1, |k| instances[self.instance_ids[k] as usize].world_bounds)?;
+        self.wide.validate(n).map_err(|e| format!("wide tree: {e}"))?;
+        validate_stats(&self.nodes, &self.stats, settings.costs)
     }
 }

@@ -10,6 +10,7 @@
 use glam::Vec3;
 
 use super::ray::Ray;
+use crate::geom::numerics::gamma;
 
 /// Per-ray constants of the watertight test (and the slab test).
 #[derive(Clone, Copy, Debug)]
@@ -124,21 +125,13 @@ pub fn intersect(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32) -> Optio
     Some(TriHit { t, u: v * inv_det, v: w * inv_det })
 }
 
-/// A triangle that no ray may hit: a non-finite vertex or an exactly zero
-/// cross product (collinear or coincident vertices). Such triangles are
-/// left out of every BVH and of the brute-force reference alike.
-pub fn is_degenerate(v0: Vec3, v1: Vec3, v2: Vec3) -> bool {
-    let n = (v1 - v0).cross(v2 - v0);
-    !(v0.is_finite() && v1.is_finite() && v2.is_finite() && n.is_finite()) || n == Vec3::ZERO
-}
-
 /// Relative bound (in units of the vertex depth) on the rounding error of
 /// the t that `intersect` returns: 8 * gamma(3). t is a weighted mean of the
 /// vertex depths `sz * (v - o)[kz]`, so its error scales with the deepest
 /// vertex, not with t (a big triangle hit close to the origin can come out
 /// ~1e-6 relative short: tests/oracle.rs found this on the default scene's
 /// floor); pbrt-v4's triangle test bounds the same error by ~6 gamma(3) z.
-pub const T_ERROR: f32 = 8.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
+pub const T_ERROR: f32 = 8.0 * gamma(3);
 
 #[cfg(test)]
 mod tests {

@@ -13,8 +13,8 @@
 
 use glam::Vec3;
 
-use super::aabb::Aabb;
 use super::bvh::Node;
+use crate::geom::Aabb;
 
 /// Children per wide node.
 pub const WIDTH: usize = 8;

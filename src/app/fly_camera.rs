@@ -6,8 +6,8 @@
 
 use glam::Vec3;
 
-use crate::config::CameraConfig;
-use crate::scene::Camera;
+use raypack::config::CameraConfig;
+use raypack::scene::Camera;
 
 /// Pitch stays this far from straight up/down so `up` is always defined.
 const MAX_PITCH: f32 = 89.0 * std::f32::consts::PI / 180.0;

@@ -20,9 +20,9 @@ use std::time::Instant;
 use glam::Vec3;
 use half::slice::{HalfBitsSliceExt, HalfFloatSliceExt};
 
-use crate::panic::panic_message;
-use crate::render::{render_cancellable, Frame, RenderSettings, RenderStats, World};
-use crate::scene::Camera;
+use raypack::panic::panic_message;
+use raypack::render::{render_cancellable, Frame, RenderSettings, RenderStats, World};
+use raypack::scene::Camera;
 
 /// Everything that decides a frame's image except the AA jitter: frames with
 /// equal keys are samples of the same picture and may be averaged.
@@ -422,7 +422,7 @@ mod tests {
     }
 
     fn small_world() -> Arc<World> {
-        Arc::new(World::new(crate::scene::procedural::default_scene(), &crate::accel::BuildSettings::default()))
+        Arc::new(World::new(raypack::scene::procedural::default_scene(), &raypack::accel::BuildSettings::default()))
     }
 
     fn job(world: &Arc<World>, world_id: u64, jitter: [f32; 2], accumulate: bool) -> Job {
@@ -530,7 +530,8 @@ mod tests {
         assert!(tracer.submit(job(&good, 1, [0.0, 0.0], false)));
         let (_, first) = finish(&mut tracer);
         // A world whose meshes vanished after the build: the renderer indexes out of bounds.
-        let mut broken = World::new(crate::scene::procedural::default_scene(), &crate::accel::BuildSettings::default());
+        let mut broken =
+            World::new(raypack::scene::procedural::default_scene(), &raypack::accel::BuildSettings::default());
         broken.scene.meshes.clear();
         let broken = Arc::new(broken);
         assert!(tracer.submit(job(&broken, 2, [0.0, 0.0], false)));

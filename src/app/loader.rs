@@ -13,11 +13,11 @@ use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::accel::BuildSettings;
-use crate::render::World;
-use crate::scene::{self, LoadOptions};
+use raypack::accel::BuildSettings;
+use raypack::render::World;
+use raypack::scene::{self, LoadOptions};
 
-use crate::panic::panic_message;
+use raypack::panic::panic_message;
 
 /// A finished load.
 pub struct Loaded {

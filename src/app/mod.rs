@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context as _;
 use winit::event_loop::EventLoop;
 
-use crate::config::{CliOverrides, Config};
+use raypack::config::{CliOverrides, Config};
 
 /// What `raypack view` was asked to do.
 #[derive(Clone, Debug)]
@@ -62,7 +62,7 @@ pub struct ViewArgs {
 pub fn run_cli(args: ViewArgs) -> anyhow::Result<()> {
     let mut config = Config::load(args.config.as_deref())?;
     config.apply(&CliOverrides { width: args.width, height: args.height });
-    let scene = crate::scene::scene_file(args.scene.as_deref()).map(Path::to_path_buf);
+    let scene = raypack::scene::scene_file(args.scene.as_deref()).map(Path::to_path_buf);
     run(ViewOptions { scene, config, frames: args.frames, screenshot: args.screenshot })
 }
 

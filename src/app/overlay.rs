@@ -12,9 +12,9 @@ use std::time::{Duration, Instant};
 
 use egui::{Color32, RichText, Ui};
 
-use crate::accel::AccelStats;
-use crate::config::{Action, KeyBindings, LightConfig, Upscale, ViewConfig};
-use crate::render::{Breakdown, DebugView, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World};
+use raypack::accel::AccelStats;
+use raypack::config::{Action, KeyBindings, LightConfig, Upscale, ViewConfig};
+use raypack::render::{Breakdown, DebugView, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World};
 
 use super::loader::LoadStatus;
 
@@ -206,10 +206,6 @@ impl Overlay {
 
     pub fn dismiss_all(&mut self) {
         self.notices.clear();
-    }
-
-    pub fn notices(&self) -> &[Notice] {
-        &self.notices
     }
 
     /// Draws the overlay; returns what the user asked for.
@@ -633,7 +629,7 @@ pub fn describe_changes(old: &Controls, new: &Controls) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use raypack::config::Config;
 
     fn controls() -> Controls {
         let c = Config::embedded();
@@ -646,14 +642,14 @@ mod tests {
         let a = o.notify(Level::Error, "bad.glb is empty (0 bytes)");
         let b = o.notify(Level::Warning, "3 primitives skipped");
         assert_eq!(o.notify(Level::Error, "bad.glb is empty (0 bytes)"), a);
-        assert_eq!(o.notices().len(), 2);
+        assert_eq!(o.notices.len(), 2);
         o.dismiss(a);
-        assert_eq!(o.notices().iter().map(|n| n.id).collect::<Vec<_>>(), vec![b]);
+        assert_eq!(o.notices.iter().map(|n| n.id).collect::<Vec<_>>(), vec![b]);
         // After dismissal the same message can come back.
         let c = o.notify(Level::Error, "bad.glb is empty (0 bytes)");
         assert_ne!(c, a);
         o.dismiss_all();
-        assert!(o.notices().is_empty());
+        assert!(o.notices.is_empty());
     }
 
     #[test]

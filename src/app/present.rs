@@ -11,12 +11,10 @@
 
 use pixels::wgpu;
 
-use crate::config::Upscale;
+use raypack::config::Upscale;
 
 /// The pixel format of the traced frame in pixels' buffer.
 pub const FRAME_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba16Float;
-/// Bytes per pixel of [`FRAME_FORMAT`].
-pub const FRAME_BYTES_PER_PIXEL: usize = 8;
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]

@@ -24,10 +24,10 @@ use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoopProxy};
 use winit::keyboard::PhysicalKey;
 use winit::window::{Window, WindowId};
 
-use crate::accel::{AccelStats, BuildSettings};
-use crate::config::{Action, Config, LightConfig};
-use crate::render::{DebugView, Frame, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
-use crate::scene::{Camera, Light, Scene, HEADLIGHT_NAME};
+use raypack::accel::{AccelStats, BuildSettings};
+use raypack::config::{Action, Config, LightConfig};
+use raypack::render::{DebugView, Frame, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
+use raypack::scene::{Camera, Light, Scene, HEADLIGHT_NAME};
 
 use super::fly_camera::{FlyCamera, MoveInput};
 use super::jobs::{jitter, AutoScale, Job, Tracer, ViewKey};
@@ -156,7 +156,7 @@ impl App {
         let mut overlay = Overlay::new(config.view.overlay, now);
 
         let started = Instant::now();
-        let world = World::new(crate::scene::procedural::default_scene(), &BuildSettings::default());
+        let world = World::new(raypack::scene::procedural::default_scene(), &BuildSettings::default());
         log::info!(
             "default scene ready: {} triangles, built in {:.0} ms",
             world.scene.instanced_triangle_count(),
@@ -1073,7 +1073,7 @@ fn frame_from_f16(size: [u32; 2], bytes: &[u8]) -> Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::LightKind;
+    use raypack::scene::LightKind;
 
     fn light(name: &str) -> Light {
         Light {

@@ -29,7 +29,7 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Open the interactive viewer (also what `raypack` without a subcommand does).
-    View(raypack::app::ViewArgs),
+    View(crate::app::ViewArgs),
     /// Render one frame to a PNG and print a summary.
     Render(render::RenderArgs),
     /// Print scene and BVH statistics.
@@ -47,8 +47,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Stats(a)) => stats(a),
         Some(Command::Raycast(a)) => raycast::run(a),
         Some(Command::Bench(a)) => bench::run(a),
-        Some(Command::View(a)) => raypack::app::run_cli(a),
-        None => raypack::app::run_cli(raypack::app::ViewArgs::default()),
+        Some(Command::View(a)) => crate::app::run_cli(a),
+        None => crate::app::run_cli(crate::app::ViewArgs::default()),
     }
 }
 

@@ -16,20 +16,19 @@
 
 use glam::DVec3;
 
-/// f32 unit roundoff, 2^-24.
-pub const U32: f64 = f32::EPSILON as f64 * 0.5;
+use crate::geom::numerics::{gamma64, UNIT_ROUNDOFF};
 
 /// Absolute error of an f32 2D edge-function coordinate (a vertex relative
 /// to the origin, sheared or projected perpendicular to the ray), in units
 /// of the vertex's distance `|v - o|inf`: the subtraction, the shear
 /// factor, its product and the difference round by ~6u (first order);
 /// 8u leaves room for second-order terms.
-pub const COORD_ERROR: f64 = 8.0 * U32;
+pub const COORD_ERROR: f64 = 8.0 * UNIT_ROUNDOFF;
 
 /// Relative error of an f32 t, in units of the deepest vertex depth
 /// `|v - o|inf / |d|inf`: twice the 8 gamma(3) an f32 weighted mean of the
 /// vertex depths can be off by (pbrt-v4 bounds the same ~6 gamma(3)).
-pub const T_ERROR: f64 = 2.0 * 8.0 * (3.0 * U32) / (1.0 - 3.0 * U32);
+pub const T_ERROR: f64 = 2.0 * 8.0 * gamma64(3.0);
 
 /// A ray in f64.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -146,7 +145,7 @@ pub fn candidate(ray: &Ray64, v: &[DVec3; 3], err: &InputError) -> Option<Candid
     // 3 |v - o|inf): most triangles are missed by far more than it.
     let nmax = n[0].max(n[1]).max(n[2]);
     let (dmax, pmax) = ((COORD_ERROR + 2.0 * err.dir / dn) * nmax + 2.0 * err.origin, 3.0 * nmax);
-    let coarse = (2.0 * (2.0 * dmax * pmax + dmax * dmax) + 4.0 * U32 * pmax * pmax) / det2;
+    let coarse = (2.0 * (2.0 * dmax * pmax + dmax * dmax) + 4.0 * UNIT_ROUNDOFF * pmax * pmax) / det2;
     let (lo, hi) = (bary[0].min(b1).min(b2), bary[0].max(b1).max(b2));
     if lo < -coarse && hi > coarse {
         let loose = bounds(t, bary, det2, dn, n, n.map(|n| 3.0 * n), delta, 2.0 * nmax / dn, err);
@@ -175,14 +174,15 @@ fn bounds(
     spread: f64,
     err: &InputError,
 ) -> Candidate {
-    let edge_err =
-        |j: usize, k: usize| 2.0 * (delta[j] * p[k] + delta[k] * p[j] + delta[j] * delta[k]) + 4.0 * U32 * p[j] * p[k];
+    let edge_err = |j: usize, k: usize| {
+        2.0 * (delta[j] * p[k] + delta[k] * p[j] + delta[j] * delta[k]) + 4.0 * UNIT_ROUNDOFF * p[j] * p[k]
+    };
     let e = [edge_err(1, 2), edge_err(2, 0), edge_err(0, 1)];
     // The sign of weight i is that of E_i: an f32 test can flip it when
     // |E_i| <= e_i. Its value E_i / sum(E) is off by the errors of both.
     let bary_err = e.map(|e| e / det2);
     let e_sum = e[0] + e[1] + e[2];
-    let weight_err = [0, 1, 2].map(|i| (e[i] + bary[i].abs() * e_sum) / det2 + 4.0 * U32);
+    let weight_err = [0, 1, 2].map(|i| (e[i] + bary[i].abs() * e_sum) / det2 + 4.0 * UNIT_ROUNDOFF);
     // t is a weighted mean of the vertex depths z_i: its own rounding, the
     // weights' errors (which sum to 0) times the spread of the z_i, and
     // the input error along d.
@@ -259,13 +259,13 @@ mod tests {
         // Well inside: sure; the bounds are near f32 rounding, not huge.
         let c = candidate(&ray([0.2, 0.3, 1.0], [0.0, 0.0, -1.0]), &TRI, &InputError::default()).unwrap();
         assert!(c.surely_hits(0.0, 10.0));
-        assert!(c.bary_err.iter().all(|&e| e > U32 && e < 1e-4), "{:?}", c.bary_err);
-        assert!(c.weight_err.iter().all(|&e| e > U32 && e < 1e-4), "{:?}", c.weight_err);
+        assert!(c.bary_err.iter().all(|&e| e > UNIT_ROUNDOFF && e < 1e-4), "{:?}", c.bary_err);
+        assert!(c.weight_err.iter().all(|&e| e > UNIT_ROUNDOFF && e < 1e-4), "{:?}", c.weight_err);
         // Far from the ray, the signs stay sure: the bounds scale with the
         // distance, not with its square.
         let far = candidate(&ray([100.0, 100.0, 1.0], [0.0, 0.0, -1.0]), &TRI, &InputError::default()).unwrap();
         assert!(!far.may_hit(0.0, 10.0), "{far:?}");
-        assert!(c.t_err > U32 && c.t_err < 1e-4, "{}", c.t_err);
+        assert!(c.t_err > UNIT_ROUNDOFF && c.t_err < 1e-4, "{}", c.t_err);
         // Just outside by less than the bound: may hit, does not hit.
         let c = candidate(&ray([0.5 + 1e-9, 0.5, 1.0], [0.0, 0.0, -1.0]), &TRI, &InputError::default()).unwrap();
         assert!(!c.is_hit(0.0, 10.0) && c.may_hit(0.0, 10.0));

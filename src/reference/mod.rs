@@ -26,6 +26,7 @@ pub mod intersect;
 use glam::{DAffine3, DMat3, DVec3, Vec2};
 
 use crate::accel::Ray;
+use crate::geom::numerics::UNIT_ROUNDOFF;
 use crate::scene::Scene;
 pub use intersect::{candidate, Candidate, InputError, Ray64};
 
@@ -290,7 +291,7 @@ impl RefInstance {
         // over the determinant) is off by (2 kappa + 3) u (|W||o| + |w|),
         // resp. |W||d|: the inverse's error plus gamma(3) for applying it.
         let kappa = norm_inf(&a.matrix3) * norm_inf(&w.matrix3);
-        let rel = if identity { 0.0 } else { (2.0 * kappa.max(1.0) + 3.0) * intersect::U32 };
+        let rel = if identity { 0.0 } else { (2.0 * kappa.max(1.0) + 3.0) * UNIT_ROUNDOFF };
         let wn = norm_inf(&w.matrix3);
         Some(RefInstance {
             index,
@@ -452,7 +453,7 @@ impl<'a> Reference<'a> {
         let mut alpha: f64 = (0..3).map(|i| vertex_alpha[i] * w[i]).sum();
         let amax = vertex_alpha.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
         // The f32 weights are off by bary_err; the f32 sums by a few u.
-        let werr: f64 = c.weight_err.iter().sum::<f64>() + 8.0 * intersect::U32;
+        let werr: f64 = c.weight_err.iter().sum::<f64>() + 8.0 * UNIT_ROUNDOFF;
         let mut err = amax * werr;
         let tex = material.base_color_texture.and_then(|t| self.scene.textures.get(t.texture as usize).map(|x| (t, x)));
         if let Some((tref, texture)) = tex {
@@ -465,7 +466,7 @@ impl<'a> Reference<'a> {
             // the f32 rounding of uv (and its transform) and of the texel
             // position; a bilinear alpha changes by at most 1 per texel on
             // each axis.
-            let texels = (werr * 2.0 * umax + 16.0 * intersect::U32 * umax) * size * transform_gain(&tref) + 1e-4;
+            let texels = (werr * 2.0 * umax + 16.0 * UNIT_ROUNDOFF * umax) * size * transform_gain(&tref) + 1e-4;
             let a = texture.sample_alpha(uv) as f64;
             if texture.sampler.nearest {
                 // Nearest: a texel boundary within reach can flip the alpha.
@@ -479,7 +480,7 @@ impl<'a> Reference<'a> {
                 err += amax * (hi - lo) + alpha.abs() * werr;
             } else {
                 alpha *= a;
-                err += amax * 2.0 * texels + alpha.abs() * 4.0 * intersect::U32;
+                err += amax * 2.0 * texels + alpha.abs() * 4.0 * UNIT_ROUNDOFF;
             }
         }
         let pass = alpha >= cutoff as f64;

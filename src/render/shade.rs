@@ -5,6 +5,7 @@ use glam::{DMat3, DVec3, Vec2, Vec3, Vec4};
 
 use crate::accel::triangle::T_ERROR;
 use crate::accel::{AccelInstance, Hit, Ray};
+use crate::geom::numerics::gamma64;
 use crate::scene::{Light, LightKind, Material, Scene};
 
 use super::cone::{self, Cone};
@@ -262,12 +263,6 @@ pub fn spawn_origin(s: &Surface, n: Vec3) -> Vec3 {
         }
     }
     o
-}
-
-/// gamma(n) = n eps / (1 - n eps) with eps = 2^-24, in f64.
-fn gamma64(n: f64) -> f64 {
-    let e = n * f64::from(f32::EPSILON) * 0.5;
-    e / (1.0 - e)
 }
 
 /// The per-axis error bound behind `spawn_origin`, in world space, doubled

@@ -2,7 +2,7 @@
 
 use glam::{Affine3A, Vec3};
 
-use crate::accel::Aabb;
+use crate::geom::Aabb;
 
 /// A pinhole camera in world space. `forward` and `up` are unit and orthogonal.
 #[derive(Clone, Debug, PartialEq)]

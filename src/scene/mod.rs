@@ -19,7 +19,7 @@ pub use import::{load, load_from_bytes, LoadError, LoadOptions};
 pub use material::{AlphaMode, Material, TextureRef, UvTransform};
 pub use texture::{MinFilter, Sampler, Texture, Wrap};
 
-use crate::accel::Aabb;
+use crate::geom::Aabb;
 
 /// A complete scene: shared meshes placed by instances, with materials,
 /// lights and cameras.

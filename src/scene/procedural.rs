@@ -289,7 +289,7 @@ fn torus_knot(name: &str, segments: u32, sides: u32, material: u32) -> Mesh {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::accel::triangle::is_degenerate;
+    use crate::geom::is_degenerate;
 
     #[test]
     fn default_scene_is_rich_enough() {

@@ -15,11 +15,10 @@ use std::path::Path;
 use glam::{Affine3A, DVec3, Vec3};
 use rayon::prelude::*;
 
-use raypack::accel::build::MAX_DEPTH;
-use raypack::accel::bvh::{reachable, shape};
 use raypack::accel::traverse::{alpha_passes, trace_closest, trace_occluded};
-use raypack::accel::triangle::{intersect, is_degenerate, RayPre};
-use raypack::accel::{Aabb, Accel, AccelInstance, BuildSettings, Hit, Node, Ray};
+use raypack::accel::triangle::{intersect, RayPre};
+use raypack::accel::{Accel, AccelInstance, BuildSettings, Hit, Ray};
+use raypack::geom::{is_degenerate, Aabb};
 use raypack::render::{Mode, World};
 use raypack::scene::{Camera, Instance, Material, Mesh, Scene};
 
@@ -409,90 +408,6 @@ pub fn same_hit(a: &Hit, b: &Hit) -> bool {
 
 // ---------------------------------------------------------------- BVH invariants
 
-/// What `check_tree` found, for reports.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct TreeShape {
-    pub nodes: usize,
-    pub leaves: usize,
-    pub depth: usize,
-    /// SAH cost recomputed here (f64 sum, as documented in `bvh::sah_cost`).
-    pub sah: f64,
-}
-
-/// Checks a node array over primitives with bounds `prim_bounds(slot)`
-/// (slot = index into the leaf-order primitive array of length `slots`):
-/// every node's box contains its children's boxes and its primitives'
-/// boxes, every slot is referenced by exactly one leaf, no node is orphaned
-/// or shared, leaves hold at most `max_leaf` primitives, depth <= MAX_DEPTH.
-pub fn check_tree(
-    what: &str,
-    nodes: &[Node],
-    slots: usize,
-    max_leaf: usize,
-    prim_bounds: impl Fn(usize) -> Aabb,
-    costs: raypack::accel::bvh::SahCosts,
-) -> TreeShape {
-    if nodes.is_empty() {
-        assert_eq!(slots, 0, "{what}: no nodes but {slots} primitives");
-        return TreeShape::default();
-    }
-    let mut seen = vec![0u8; slots];
-    let mut visited = vec![false; nodes.len()];
-    let mut stack = vec![(0usize, 1usize)];
-    let mut out = TreeShape::default();
-    let root_area = nodes[0].bounds().half_area() as f64;
-    let mut sum = 0f64;
-    while let Some((i, depth)) = stack.pop() {
-        assert!(i < nodes.len(), "{what}: child index {i} out of {} nodes", nodes.len());
-        assert!(!visited[i], "{what}: node {i} reached twice");
-        visited[i] = true;
-        let n = &nodes[i];
-        let b = n.bounds();
-        assert!(!b.is_empty(), "{what}: node {i} has empty bounds {b:?}");
-        out.nodes += 1;
-        out.depth = out.depth.max(depth);
-        let area = b.half_area() as f64;
-        if n.is_leaf() {
-            out.leaves += 1;
-            sum += costs.intersection as f64 * n.count as f64 * area;
-            assert!(n.count as usize <= max_leaf, "{what}: leaf {i} holds {} > {max_leaf}", n.count);
-            let (first, end) = (n.left_first as usize, n.left_first as usize + n.count as usize);
-            assert!(end <= slots, "{what}: leaf {i} range {first}..{end} beyond {slots}");
-            for (k, count) in seen[first..end].iter_mut().enumerate() {
-                let s = first + k;
-                *count = count.saturating_add(1);
-                let pb = prim_bounds(s);
-                assert!(b.contains(&pb), "{what}: leaf {i} {b:?} does not contain primitive slot {s} {pb:?}");
-            }
-        } else {
-            sum += costs.traversal as f64 * area;
-            let l = n.left_first as usize;
-            assert!(l >= 1 && l + 1 < nodes.len(), "{what}: node {i} children {l},{} out of range", l + 1);
-            for c in [l, l + 1] {
-                let cb = nodes[c].bounds();
-                assert!(b.contains(&cb), "{what}: node {i} {b:?} does not contain child {c} {cb:?}");
-                stack.push((c, depth + 1));
-            }
-        }
-    }
-    assert!(visited.iter().all(|&v| v), "{what}: orphan nodes");
-    if let Some(s) = seen.iter().position(|&c| c != 1) {
-        panic!("{what}: primitive slot {s} referenced {} times", seen[s]);
-    }
-    assert!(out.depth <= MAX_DEPTH, "{what}: depth {} > MAX_DEPTH {MAX_DEPTH}", out.depth);
-    assert!(nodes.len() < 2 * slots.max(1), "{what}: {} nodes for {slots} primitives", nodes.len());
-    out.sah = if root_area > 0.0 { sum / root_area } else { 0.0 };
-    out
-}
-
-/// Two f32 SAH costs agree (equal, both NaN, or within f64-summation-order noise).
-pub fn sah_agrees(reported: f32, recomputed: f64) -> bool {
-    let r = reported as f64;
-    (r.is_nan() && recomputed.is_nan())
-        || r == recomputed
-        || (r - recomputed).abs() <= 1e-5 * recomputed.abs().max(1e-30)
-}
-
 /// Checks every BLAS and the TLAS of a world: tree invariants, each
 /// non-degenerate triangle referenced exactly once, triangles stored as
 /// the mesh has them, reported statistics equal to recomputed ones, TLAS
@@ -516,55 +431,22 @@ pub fn check_accel(what: &str, world: &World, settings: &BuildSettings) -> (usiz
         for (t, &p) in blas.triangles.iter().zip(&blas.primitive_ids) {
             assert_eq!(*t, mesh.triangle(p as usize), "{what}: stored triangle {p} differs from the mesh");
         }
-        let s = check_tree(
-            &what,
-            &blas.nodes,
-            blas.triangles.len(),
-            settings.max_leaf_size.max(1),
-            |i| Aabb::from_points(&blas.triangles[i]),
-            settings.costs,
-        );
-        assert_eq!(blas.stats.nodes, blas.nodes.len(), "{what}: node count");
-        assert_eq!((blas.stats.depth, blas.stats.leaves), (s.depth, s.leaves), "{what}: depth/leaves");
-        assert_eq!(shape(&blas.nodes), (s.depth, s.leaves));
-        assert!(
-            sah_agrees(blas.stats.sah_cost, s.sah),
-            "{what}: SAH reported {} recomputed {}",
-            blas.stats.sah_cost,
-            s.sah
-        );
-        let bits = raypack::accel::bvh::sah_cost(&blas.nodes, settings.costs).to_bits();
-        assert_eq!(blas.stats.sah_cost.to_bits(), bits, "{what}: SAH not reproducible");
+        blas.validate(settings).unwrap_or_else(|e| panic!("{what}: {e}"));
         total_nodes += blas.nodes.len();
-        max_depth = max_depth.max(s.depth);
+        max_depth = max_depth.max(blas.stats.depth);
     }
     let oracle = Oracle::new(world);
     let mut ids = accel.tlas.instance_ids.clone();
     ids.sort_unstable();
     assert_eq!(ids, oracle.traced, "{what}: TLAS instances are not the traceable ones, each once");
     let tlas = &accel.tlas;
-    let s = check_tree(
-        &format!("{what}: TLAS"),
-        &tlas.nodes,
-        tlas.instance_ids.len(),
-        1,
-        |i| accel.instances[tlas.instance_ids[i] as usize].world_bounds,
-        settings.costs,
-    );
-    assert_eq!((tlas.stats.nodes, tlas.stats.depth, tlas.stats.leaves), (tlas.nodes.len(), s.depth, s.leaves));
-    assert!(
-        sah_agrees(tlas.stats.sah_cost, s.sah),
-        "{what}: TLAS SAH reported {} recomputed {}",
-        tlas.stats.sah_cost,
-        s.sah
-    );
-    assert_eq!(reachable(&tlas.nodes).count(), tlas.nodes.len());
+    tlas.validate(&accel.instances, settings).unwrap_or_else(|e| panic!("{what}: TLAS: {e}"));
     for &i in &tlas.instance_ids {
         let inst = &accel.instances[i as usize];
         let b = accel.blases[inst.blas as usize].bounds().transformed(&inst.object_to_world);
         assert!(inst.world_bounds.contains(&b), "{what}: instance {i} world bounds {:?} miss {b:?}", inst.world_bounds);
     }
-    (total_nodes, max_depth.max(s.depth))
+    (total_nodes, max_depth.max(tlas.stats.depth))
 }
 
 /// Builds the same scene on a 1-thread and a 2-thread pool and requires

@@ -36,9 +36,9 @@
 
 use glam::Vec3;
 
-use super::super::aabb::Aabb;
 use super::super::bvh::Node;
 use super::lanes::{Hits, Soa};
+use crate::geom::Aabb;
 use crate::simd::{Float, Mask, Simd};
 
 /// Lanes that are neither infinite nor NaN.

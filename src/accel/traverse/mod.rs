@@ -20,6 +20,7 @@ use super::bvh::Node;
 use super::ray::{Hit, Ray, RayCost};
 use super::triangle::RayPre;
 use super::Accel;
+use crate::geom::numerics::gamma;
 use crate::simd::Level;
 pub use mode::{Mode, Modes, RayKind, RayOrder};
 
@@ -29,11 +30,6 @@ pub use mode::{Mode, Modes, RayKind, RayOrder};
 /// rounding. Cull distances are padded the same way, so a node whose
 /// entry equals the current closest t (a possible tie) is still visited.
 pub const SLAB_PAD: f32 = 2.0 * gamma(3);
-
-const fn gamma(n: i32) -> f32 {
-    let e = f32::EPSILON * 0.5;
-    (n as f32 * e) / (1.0 - n as f32 * e)
-}
 
 /// `t` widened by the slab padding (towards +inf).
 #[inline(always)]
