@@ -11,7 +11,7 @@ use rayon::prelude::*;
 
 use crate::accel::traverse::trace_closest;
 use crate::accel::{Hit, Ray};
-use crate::render::shade::{spawn_origin, surface};
+use crate::render::shade::{spawn_origin_by, surface};
 use crate::render::tiles::{record_rays, RaySet};
 use crate::render::{Mode, RayKind, RenderSettings, World};
 use crate::scene::Camera;
@@ -37,7 +37,12 @@ pub fn record(world: &World, camera: &Camera, settings: &RenderSettings) -> RayS
         // `surface` turns the geometric normal towards the incoming ray.
         let n = s.geometric_normal;
         let (u1, u2) = uniform2(SEED, pixel);
-        set.rays.push(Ray::new(spawn_origin(&s, n), cosine_hemisphere(n, u1, u2), 0.0, f32::INFINITY));
+        set.rays.push(Ray::new(
+            spawn_origin_by(&s, n, settings.spawn_offset),
+            cosine_hemisphere(n, u1, u2),
+            0.0,
+            f32::INFINITY,
+        ));
         set.pixels.push(pixel);
     }
     set

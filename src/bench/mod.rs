@@ -20,6 +20,7 @@
 pub mod diffuse;
 #[cfg(feature = "embree")]
 pub mod embree;
+pub mod error;
 
 use std::time::{Duration, Instant};
 

@@ -8,6 +8,7 @@ use clap::Args;
 use glam::Vec3;
 
 use raypack::accel::BuildSettings;
+use raypack::bench::error::{self as error_bench, ErrorOptions};
 use raypack::bench::{self, BenchConfig, Kind, Report, Rival, Variant};
 use raypack::render::{Mode, RayOrder, World};
 use raypack::scene::{Camera, Light, LightKind};
@@ -54,10 +55,12 @@ pub struct BenchArgs {
     #[cfg(feature = "embree")]
     #[arg(long)]
     pub no_embree: bool,
-    #[arg(long, default_value_t = 1280)]
-    pub width: u32,
-    #[arg(long, default_value_t = 720)]
-    pub height: u32,
+    /// Image width (default 1280; 480 with --error).
+    #[arg(long)]
+    pub width: Option<u32>,
+    /// Image height (default 720; 270 with --error).
+    #[arg(long)]
+    pub height: Option<u32>,
     /// Tile size the rays are recorded and batched with.
     #[arg(long, default_value_t = 16)]
     pub tile_size: u32,
@@ -88,6 +91,21 @@ pub struct BenchArgs {
     /// Allow buffer and image URIs outside the scene's folder.
     #[arg(long)]
     pub allow_outside_uris: bool,
+    /// Run time against error instead: sweep every renderer knob one at a
+    /// time, compare each image with an f64 reference image (FLIP, PSNR)
+    /// and its rays with the f64 reference, and write --report DIR
+    /// (report.json, summary.md, pareto.png/.svg, reference.png, maps/).
+    #[arg(long, requires = "report")]
+    pub error: bool,
+    /// Folder of the --error report (one subfolder per scene when several).
+    #[arg(long, requires = "error")]
+    pub report: Option<PathBuf>,
+    /// Samples per pixel of the --error reference image.
+    #[arg(long, default_value_t = ErrorOptions::default().reference_samples, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub reference_samples: u32,
+    /// Rays per kind and configuration compared with the f64 reference (--error).
+    #[arg(long, default_value_t = ErrorOptions::default().geometry_rays)]
+    pub geometry_rays: usize,
 }
 
 impl BenchArgs {
@@ -121,21 +139,23 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if args.passes == 0 {
         bail!("--passes must be at least 1");
     }
-    if args.width == 0 || args.height == 0 || args.tile_size == 0 {
-        bail!("--width, --height and --tile-size must be at least 1");
+    let (width, height) = if args.error {
+        (args.width.unwrap_or(ErrorOptions::default().width), args.height.unwrap_or(ErrorOptions::default().height))
+    } else {
+        (args.width.unwrap_or(1280), args.height.unwrap_or(720))
+    };
+    if width == 0 || height == 0 || args.tile_size == 0 || width > 16384 || height > 16384 {
+        bail!("--width and --height must be between 1 and 16384, --tile-size at least 1");
     }
     if let Some(fov) = args.fov {
         if !(fov > 0.0 && fov < 180.0) {
             bail!("--fov must be between 0 and 180 degrees, got {fov}");
         }
     }
-    let mut cfg = BenchConfig {
-        width: args.width,
-        height: args.height,
-        tile_size: args.tile_size,
-        passes: args.passes,
-        ..Default::default()
-    };
+    if args.error {
+        return run_error(&args, width, height);
+    }
+    let mut cfg = BenchConfig { width, height, tile_size: args.tile_size, passes: args.passes, ..Default::default() };
     if !args.threads.is_empty() {
         if args.threads.contains(&0) {
             bail!("--threads must be at least 1");
@@ -177,7 +197,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let geometry_only = args.geometry_only || args.with_embree();
 
-    let scenes = if args.scenes.is_empty() { vec![PathBuf::from("default")] } else { args.scenes.clone() };
+    let scenes = scene_paths(&args);
     println!(
         "raypack bench: {}x{}, tile {}, {} passes (median, interleaved), threads {:?}, SIMD {}, CPU {}{}",
         cfg.width,
@@ -199,24 +219,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         ..Default::default()
     };
     for path in &scenes {
-        let mut scene = super::load_scene(Some(path), args.allow_outside_uris)?;
-        if geometry_only {
-            bench::make_geometry_only(&mut scene);
-        }
-        if let Some(p) = args.light {
-            let b = scene.bounds();
-            let diag = if b.is_empty() { 1.0 } else { b.diagonal().length().max(1e-6) };
-            scene.lights = vec![Light {
-                name: "bench light".into(),
-                kind: LightKind::Point,
-                intensity: Vec3::splat(0.15 * diag * diag),
-                position: p,
-                direction: Vec3::NEG_Z,
-                range: None,
-            }];
-            scene.lights_from_file = true;
-        }
-        let world = World::new(scene, &BuildSettings::default());
+        let world = load_world(&args, path, geometry_only)?;
         let name = world.scene.name.clone();
         let rival = rival(&args, &world)?;
         if let Some(r) = &rival {
@@ -227,23 +230,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 }
             }
         }
-        let mut cameras: Vec<(String, Camera)> = if let (Some(eye), Some(target)) = (args.eye, args.target) {
-            vec![("eye".into(), Camera::look_at("command line", eye, target, args.up, 50f32.to_radians()))]
-        } else if world.scene.cameras.is_empty() {
-            vec![("framing".into(), Camera::framing(&world.scene.bounds()))]
-        } else if args.cameras.is_empty() {
-            vec![("0".into(), world.scene.cameras[0].clone())]
-        } else {
-            args.cameras
-                .iter()
-                .filter_map(|&i| world.scene.cameras.get(i).map(|c| (i.to_string(), c.clone())))
-                .collect()
-        };
-        if let Some(fov) = args.fov {
-            for (_, c) in &mut cameras {
-                c.yfov = fov.to_radians();
-            }
-        }
+        let cameras = cameras(&args, &world);
         for (cam_name, camera) in &cameras {
             let sets = bench::record(&world, camera, &cfg);
             let counts: Vec<String> = sets.iter().map(|b| format!("{} {}", b.kind.name(), b.len())).collect();
@@ -288,6 +275,113 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     if all.measurements.iter().any(|m| m.identical == Some(false)) {
         bail!("some mode gave results different from single");
+    }
+    Ok(())
+}
+
+fn scene_paths(args: &BenchArgs) -> Vec<PathBuf> {
+    if args.scenes.is_empty() {
+        vec![PathBuf::from("default")]
+    } else {
+        args.scenes.clone()
+    }
+}
+
+/// Loads a scene (opaque with `geometry_only`, lit by --light) and builds it.
+fn load_world(args: &BenchArgs, path: &std::path::Path, geometry_only: bool) -> Result<World> {
+    let mut scene = super::load_scene(Some(path), args.allow_outside_uris)?;
+    if geometry_only {
+        bench::make_geometry_only(&mut scene);
+    }
+    if let Some(p) = args.light {
+        let b = scene.bounds();
+        let diag = if b.is_empty() { 1.0 } else { b.diagonal().length().max(1e-6) };
+        scene.lights = vec![Light {
+            name: "bench light".into(),
+            kind: LightKind::Point,
+            intensity: Vec3::splat(0.15 * diag * diag),
+            position: p,
+            direction: Vec3::NEG_Z,
+            range: None,
+        }];
+        scene.lights_from_file = true;
+    }
+    Ok(World::new(scene, &BuildSettings::default()))
+}
+
+/// The cameras asked for: --eye, else --cameras, else the first (or one framing the scene).
+fn cameras(args: &BenchArgs, world: &World) -> Vec<(String, Camera)> {
+    let mut cameras: Vec<(String, Camera)> = if let (Some(eye), Some(target)) = (args.eye, args.target) {
+        vec![("eye".into(), Camera::look_at("command line", eye, target, args.up, 50f32.to_radians()))]
+    } else if world.scene.cameras.is_empty() {
+        vec![("framing".into(), Camera::framing(&world.scene.bounds()))]
+    } else if args.cameras.is_empty() {
+        vec![("0".into(), world.scene.cameras[0].clone())]
+    } else {
+        args.cameras.iter().filter_map(|&i| world.scene.cameras.get(i).map(|c| (i.to_string(), c.clone()))).collect()
+    };
+    if let Some(fov) = args.fov {
+        for (_, c) in &mut cameras {
+            c.yfov = fov.to_radians();
+        }
+    }
+    cameras
+}
+
+/// `bench --error`: the run-time-against-error sweep per scene and camera.
+fn run_error(args: &BenchArgs, width: u32, height: u32) -> Result<()> {
+    let dir = args.report.clone().context("--error needs --report DIR")?;
+    let opts = ErrorOptions {
+        width,
+        height,
+        reference_samples: args.reference_samples,
+        passes: args.passes,
+        geometry_rays: args.geometry_rays.max(1),
+    };
+    let scenes = scene_paths(args);
+    let many = scenes.len() > 1;
+    for path in &scenes {
+        let mut world = load_world(args, path, args.geometry_only)?;
+        let cams = cameras(args, &world);
+        let several = many || cams.len() > 1;
+        for (cam_name, camera) in &cams {
+            let out = if several {
+                dir.join(error_bench::slug(&format!("{} camera {cam_name}", world.scene.name)))
+            } else {
+                dir.clone()
+            };
+            println!(
+                "raypack bench --error: {} camera {cam_name}, {width}x{height}, reference {} samples per pixel, \
+                 {} timed passes, {} threads, CPU {}",
+                world.scene.name,
+                opts.reference_samples,
+                opts.passes,
+                rayon::current_num_threads(),
+                bench::cpu_model()
+            );
+            let bar = indicatif::ProgressBar::new(1);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{msg:>16} [{bar:40}] {pos}/{len} {elapsed_precise} (eta {eta})",
+                )
+                .expect("a valid template")
+                .progress_chars("=> "),
+            );
+            let mut stage = String::new();
+            let mut progress = |what: &str, done: u64, total: u64| {
+                if what != stage {
+                    stage = what.to_string();
+                    bar.reset();
+                    bar.set_message(stage.clone());
+                    bar.set_length(total);
+                }
+                bar.set_position(done);
+            };
+            let report = error_bench::sweep(&mut world, camera, cam_name, &opts, &out, &mut progress)?;
+            bar.finish_and_clear();
+            println!("{}", error_bench::summary::markdown(&report));
+            println!("wrote {}", out.display());
+        }
     }
     Ok(())
 }

@@ -12,7 +12,7 @@ use clap::{Args, Parser, Subcommand};
 use glam::Vec3;
 
 use raypack::accel::BuildSettings;
-use raypack::render::{DebugView, Mode, Modes, RayOrder, RenderSettings, World};
+use raypack::render::{DebugView, Mode, Modes, RayOrder, RenderSettings, SpawnOffset, World};
 use raypack::scene::{self, Camera, LoadOptions, Scene};
 
 #[derive(Parser, Debug)]
@@ -207,6 +207,14 @@ pub struct RenderOpts {
     /// ...and its roughness at most this (0 and 1 make every surface a mirror, for benchmarks).
     #[arg(long, default_value_t = RenderSettings::default().mirror_roughness_max)]
     pub mirror_roughness_max: f32,
+    /// Move secondary-ray origins this fixed distance off the surface
+    /// (world units) instead of past the hit point's error bound.
+    #[arg(long)]
+    pub spawn_offset: Option<f32>,
+    /// Debug: trace what the render plan skips for this scene (the image
+    /// must not change, only the time).
+    #[arg(long)]
+    pub no_skip: bool,
 }
 
 impl RenderOpts {
@@ -216,6 +224,11 @@ impl RenderOpts {
         }
         if self.tile_size == 0 {
             bail!("--tile-size must be at least 1");
+        }
+        if let Some(e) = self.spawn_offset {
+            if !(e.is_finite() && e >= 0.0) {
+                bail!("--spawn-offset must be a finite distance >= 0, got {e}");
+            }
         }
         let mut modes = self.mode.map_or_else(Modes::default, Modes::all);
         modes.primary = self.primary_mode.unwrap_or(modes.primary);
@@ -235,6 +248,8 @@ impl RenderOpts {
             debug_view: self.view,
             mirror_metallic_min: self.mirror_metallic_min,
             mirror_roughness_max: self.mirror_roughness_max,
+            spawn_offset: self.spawn_offset.map_or(SpawnOffset::ErrorBound, SpawnOffset::Fixed),
+            no_skip: self.no_skip,
             ..RenderSettings::default()
         })
     }

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use raypack::render::{render, Frame, RayKind, RenderPlan, RenderSettings, RenderStats, World};
+use raypack::reference::Reference;
+use raypack::render::{render_samples, RayKind, RayQueries, RenderPlan, RenderSettings, RenderStats, World};
 use serde_json::{json, Value};
 
 use super::{CameraArgs, RenderOpts, SceneArgs};
@@ -28,6 +29,13 @@ pub struct RenderArgs {
     /// (the image is the same every time).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub repeat: u32,
+    /// Anti-aliasing: samples per pixel (stratified jitters, averaged).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub samples: u32,
+    /// Trace every ray with the exact f64 reference instead of the BVH
+    /// traversal (the reference image of `bench --error`; slow).
+    #[arg(long)]
+    pub reference: bool,
     /// Also write the frame's breakdown (phase times, rays, settings, machine) as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -42,8 +50,40 @@ pub fn run(args: RenderArgs) -> Result<()> {
         for r in &plan.reasons {
             log::info!("plan: {r}");
         }
-        let mut frame = Frame::new(settings.width, settings.height);
-        let mut runs: Vec<_> = (0..args.repeat).map(|_| render(&world, &camera, &settings, &mut frame)).collect();
+        let scene = world.scene.clone();
+        let reference = args.reference.then(|| Reference::new(&scene, true));
+        let queries: &dyn RayQueries = match &reference {
+            Some(r) => r,
+            None => &world.accel,
+        };
+        // A bar for long jobs: supersampled, repeated or reference frames.
+        let passes = (args.samples * args.repeat) as u64;
+        let bar = (args.reference || passes > 4).then(|| {
+            let b = indicatif::ProgressBar::new(passes);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "rendering [{bar:40}] {pos}/{len} passes {elapsed_precise} (eta {eta})",
+                )
+                .expect("a valid template")
+                .progress_chars("=> "),
+            );
+            b
+        });
+        let mut runs = Vec::new();
+        let mut frame = None;
+        for _ in 0..args.repeat {
+            let (f, stats) = render_samples(&world, &camera, &settings, args.samples, queries, |_| {
+                if let Some(b) = &bar {
+                    b.inc(1);
+                }
+            });
+            frame = Some(f);
+            runs.push(stats);
+        }
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        let frame = frame.expect("--repeat is at least 1");
         runs.sort_by_key(|s| s.wall);
         let stats = runs.swap_remove(runs.len() / 2);
         frame.save_png(&args.out, args.exposure).with_context(|| format!("cannot write {}", args.out.display()))?;

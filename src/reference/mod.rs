@@ -17,17 +17,24 @@
 //!   another one (a hit within its error of an edge, of tmin/tmax, of
 //!   another hit's t, or of the alpha cutoff): see [`Judged`].
 //!
-//! [`Reference`] is a brute force over every triangle of every instance;
-//! [`Judge`] accumulates candidates so that a faster search (an f64 BVH)
-//! can feed it the same way.
+//! [`Reference`] searches with an f64 BVH over the instances and one per
+//! mesh ([`bvh`]); its `*_brute` twins test every triangle of every
+//! instance, for checking the BVH. [`Judge`] accumulates the candidates of
+//! either search alike.
 
+pub mod bvh;
 pub mod intersect;
+pub mod render;
+
+use std::cell::Cell;
+use std::ops::ControlFlow;
 
 use glam::{DAffine3, DMat3, DVec3, Vec2};
 
 use crate::accel::Ray;
 use crate::geom::numerics::UNIT_ROUNDOFF;
 use crate::scene::Scene;
+use bvh::{Box64, Bvh64};
 pub use intersect::{candidate, Candidate, InputError, Ray64};
 
 /// An answer of the reference: the exact hit and how sure an f32 test is
@@ -256,6 +263,8 @@ struct RefInstance {
     mesh: u32,
     identity: bool,
     world_to_object: DAffine3,
+    /// World box of the instanced mesh (its object box's corners mapped in f64).
+    world_box: Box64,
     /// What an f32 object-space ray can be off by, per unit of the world
     /// origin's and direction's magnitude, and a constant (see `input_error`).
     per_origin: f64,
@@ -279,7 +288,7 @@ fn norm_inf(m: &DMat3) -> f64 {
 }
 
 impl RefInstance {
-    fn new(index: u32, mesh: u32, m: &glam::Affine3A) -> Option<RefInstance> {
+    fn new(index: u32, mesh: u32, m: &glam::Affine3A, object_box: &Box64) -> Option<RefInstance> {
         let (a, ok) = widen(m);
         if !ok {
             return None;
@@ -298,6 +307,7 @@ impl RefInstance {
             mesh,
             identity,
             world_to_object: w,
+            world_box: Box64::of_points(&corners(object_box).map(|c| a.transform_point3(c))),
             per_origin: rel * wn,
             constant: rel * w.translation.abs().max_element(),
             per_dir: rel * wn,
@@ -328,14 +338,36 @@ struct RefTri {
     primitive: u32,
 }
 
-/// Brute-force f64 ray queries against a scene.
+/// The eight corners of a box.
+fn corners(b: &Box64) -> [DVec3; 8] {
+    std::array::from_fn(|i| {
+        DVec3::new(
+            if i & 1 == 0 { b.lo.x } else { b.hi.x },
+            if i & 2 == 0 { b.lo.y } else { b.hi.y },
+            if i & 4 == 0 { b.lo.z } else { b.hi.z },
+        )
+    })
+}
+
+/// Exact f64 ray queries against a scene.
 pub struct Reference<'a> {
     scene: &'a Scene,
     /// Non-degenerate triangles per mesh.
     meshes: Vec<Vec<RefTri>>,
+    /// A BVH over each mesh's `meshes` entry, and its box's magnitude.
+    mesh_bvhs: Vec<(Bvh64, f64)>,
     /// Instances a ray can hit, in index order.
     instances: Vec<RefInstance>,
+    /// A BVH over `instances` (world boxes), and the world's magnitude.
+    instance_bvh: (Bvh64, f64),
     alpha: bool,
+}
+
+/// Which search a query runs.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Search {
+    Bvh,
+    Brute,
 }
 
 impl<'a> Reference<'a> {
@@ -354,14 +386,83 @@ impl<'a> Reference<'a> {
                     .collect()
             })
             .collect();
-        let instances = scene
+        let mesh_bvhs: Vec<(Bvh64, f64)> = meshes
+            .iter()
+            .map(|tris| {
+                let boxes: Vec<Box64> = tris.iter().map(|t| Box64::of_points(&t.v)).collect();
+                let all = boxes.iter().fold(Box64::EMPTY, |a, b| a.union(*b));
+                (Bvh64::build(&boxes), if all.is_empty() { 0.0 } else { all.magnitude() })
+            })
+            .collect();
+        let object_box = |m: usize| meshes[m].iter().fold(Box64::EMPTY, |b, t| b.union(Box64::of_points(&t.v)));
+        let instances: Vec<RefInstance> = scene
             .instances
             .iter()
             .enumerate()
             .filter(|(_, inst)| !meshes[inst.mesh as usize].is_empty())
-            .filter_map(|(i, inst)| RefInstance::new(i as u32, inst.mesh, &inst.transform))
+            .filter_map(|(i, inst)| {
+                RefInstance::new(i as u32, inst.mesh, &inst.transform, &object_box(inst.mesh as usize))
+            })
             .collect();
-        Reference { scene, meshes, instances, alpha }
+        let boxes: Vec<Box64> = instances.iter().map(|i| i.world_box).collect();
+        let world = boxes.iter().fold(Box64::EMPTY, |a, b| a.union(*b));
+        let instance_bvh = (Bvh64::build(&boxes), if world.is_empty() { 0.0 } else { world.magnitude() });
+        Reference { scene, meshes, mesh_bvhs, instances, instance_bvh, alpha }
+    }
+
+    /// Calls `visit` with every (instance, triangle, candidate) the search
+    /// reaches within [tmin, limit] (the BVH) or with all of them (brute
+    /// force, in index order), until it breaks.
+    fn search(
+        &self,
+        r: &Ray64,
+        how: Search,
+        limit: &Cell<f64>,
+        mut visit: impl FnMut(&RefInstance, &RefTri, &Candidate) -> ControlFlow<()>,
+    ) {
+        let mut instance = |inst: &RefInstance| -> ControlFlow<()> {
+            let (local, err) = inst.to_object(r);
+            let tris = &self.meshes[inst.mesh as usize];
+            let (tree, magnitude) = &self.mesh_bvhs[inst.mesh as usize];
+            let grow = bvh::margin(local.origin, *magnitude);
+            // Only where the ray meets the triangle's grown box: see `bvh`
+            // on why that loses nothing.
+            let mut each = |tri: &RefTri| {
+                if !bvh::meets(&local, &Box64::of_points(&tri.v), grow, limit.get()) {
+                    return ControlFlow::Continue(());
+                }
+                match candidate(&local, &tri.v, &err) {
+                    Some(c) => visit(inst, tri, &c),
+                    None => ControlFlow::Continue(()),
+                }
+            };
+            match how {
+                Search::Brute => tris.iter().try_for_each(each),
+                Search::Bvh => {
+                    let mut flow = ControlFlow::Continue(());
+                    tree.walk(
+                        &local,
+                        grow,
+                        || limit.get(),
+                        |i| {
+                            flow = each(&tris[i as usize]);
+                            flow
+                        },
+                    );
+                    flow
+                }
+            }
+        };
+        match how {
+            Search::Brute => {
+                let _ = self.instances.iter().try_for_each(instance);
+            }
+            Search::Bvh => {
+                let (tree, magnitude) = &self.instance_bvh;
+                let grow = bvh::margin(r.origin, *magnitude);
+                tree.walk(r, grow, || limit.get(), |i| instance(&self.instances[i as usize]));
+            }
+        }
     }
 
     /// Indices of the instances a ray can hit.
@@ -381,55 +482,129 @@ impl<'a> Reference<'a> {
 
     /// The exact closest hit in [tmin, tmax], with its doubts.
     pub fn closest_judged(&self, ray: &Ray) -> Judged {
+        self.judged(ray, Search::Bvh)
+    }
+
+    /// [`Reference::closest_judged`] by brute force (for testing the BVH).
+    pub fn closest_judged_brute(&self, ray: &Ray) -> Judged {
+        self.judged(ray, Search::Brute)
+    }
+
+    fn judged(&self, ray: &Ray, how: Search) -> Judged {
         let r = widen_ray(ray);
         if !r.is_traceable() {
             return Judged { miss_possible: true, ..Judged::default() };
         }
         let mut judge = Judge::new(r);
-        for inst in &self.instances {
-            let (local, err) = inst.to_object(&r);
-            for tri in &self.meshes[inst.mesh as usize] {
-                if let Some(c) = candidate(&local, &tri.v, &err) {
-                    judge.offer(inst.index, tri.primitive, &c, |c| self.alpha_verdict(inst, tri.primitive, c));
-                }
+        // What the judge can still count lies within the reach of the
+        // first sure hit (see `Judge::finish`), and a little beyond for the
+        // t error of what is not yet seen.
+        let limit = Cell::new(r.tmax);
+        self.search(&r, how, &limit, |inst, tri, c| {
+            let verdict = self.alpha_verdict(inst, tri.primitive, c);
+            judge.offer(inst.index, tri.primitive, c, |_| verdict);
+            if verdict == AlphaVerdict::Pass && c.surely_hits(r.tmin, r.tmax) {
+                let reach = c.t + c.t_err;
+                limit.set(limit.get().min(reach + reach.abs() * (1.0 / 4096.0)));
             }
-        }
+            ControlFlow::Continue(())
+        });
         judge.finish()
     }
 
-    /// The exact closest hit in [tmin, tmax].
+    /// The exact closest hit in [tmin, tmax] (the tie rule: t, then
+    /// instance, then primitive): `closest_judged(ray).hit`, faster.
     pub fn closest(&self, ray: &Ray) -> Option<RefHit> {
-        self.closest_judged(ray).hit
+        let r = widen_ray(ray);
+        if !r.is_traceable() {
+            return None;
+        }
+        let limit = Cell::new(r.tmax);
+        let mut best: Option<RefHit> = None;
+        self.search(&r, Search::Bvh, &limit, |inst, tri, c| {
+            if !c.is_hit(r.tmin, limit.get()) {
+                return ControlFlow::Continue(());
+            }
+            let verdict = self.alpha_verdict(inst, tri.primitive, c);
+            if matches!(verdict, AlphaVerdict::Pass | AlphaVerdict::Unsure { pass: true }) {
+                let hit = RefHit {
+                    t: c.t,
+                    instance: inst.index,
+                    primitive: tri.primitive,
+                    bary: c.bary,
+                    bary_err: c.bary_err,
+                    weight_err: c.weight_err,
+                    t_err: c.t_err,
+                    sure: verdict == AlphaVerdict::Pass && c.surely_hits(r.tmin, r.tmax),
+                };
+                if best.is_none_or(|b| hit.before(&b)) {
+                    best = Some(hit);
+                    limit.set(c.t);
+                }
+            }
+            ControlFlow::Continue(())
+        });
+        best
     }
 
     /// Whether anything is hit in [tmin, tmax]: Some(answer) when every f32
     /// test within the error bounds agrees, None when they may differ.
     pub fn occluded_judged(&self, ray: &Ray) -> Option<bool> {
+        self.occluded_search(ray, Search::Bvh)
+    }
+
+    /// [`Reference::occluded_judged`] by brute force (for testing the BVH).
+    pub fn occluded_judged_brute(&self, ray: &Ray) -> Option<bool> {
+        self.occluded_search(ray, Search::Brute)
+    }
+
+    fn occluded_search(&self, ray: &Ray, how: Search) -> Option<bool> {
         let r = widen_ray(ray);
         if !r.is_traceable() {
             return Some(false);
         }
-        let mut unsure = false;
-        for inst in &self.instances {
-            let (local, err) = inst.to_object(&r);
-            for tri in &self.meshes[inst.mesh as usize] {
-                let Some(c) = candidate(&local, &tri.v, &err) else { continue };
-                if !c.may_hit(r.tmin, r.tmax) {
-                    continue;
-                }
-                match self.alpha_verdict(inst, tri.primitive, &c) {
-                    AlphaVerdict::Pass if c.surely_hits(r.tmin, r.tmax) => return Some(true),
-                    AlphaVerdict::Fail => {}
-                    _ => unsure = true,
-                }
+        let (mut unsure, mut sure) = (false, false);
+        self.search(&r, how, &Cell::new(r.tmax), |inst, tri, c| {
+            if !c.may_hit(r.tmin, r.tmax) {
+                return ControlFlow::Continue(());
             }
+            match self.alpha_verdict(inst, tri.primitive, c) {
+                AlphaVerdict::Pass if c.surely_hits(r.tmin, r.tmax) => {
+                    sure = true;
+                    return ControlFlow::Break(());
+                }
+                AlphaVerdict::Fail => {}
+                _ => unsure = true,
+            }
+            ControlFlow::Continue(())
+        });
+        if sure {
+            Some(true)
+        } else {
+            (!unsure).then_some(false)
         }
-        (!unsure).then_some(false)
     }
 
     /// Whether anything is hit in [tmin, tmax], exactly.
     pub fn occluded(&self, ray: &Ray) -> bool {
-        self.closest(ray).is_some()
+        let r = widen_ray(ray);
+        if !r.is_traceable() {
+            return false;
+        }
+        let mut hit = false;
+        self.search(&r, Search::Bvh, &Cell::new(r.tmax), |inst, tri, c| {
+            if c.is_hit(r.tmin, r.tmax) && self.passes_alpha(inst, tri.primitive, c) {
+                hit = true;
+                return ControlFlow::Break(());
+            }
+            ControlFlow::Continue(())
+        });
+        hit
+    }
+
+    /// The exact alpha test (the verdict's pass, sure or not).
+    fn passes_alpha(&self, inst: &RefInstance, primitive: u32, c: &Candidate) -> bool {
+        matches!(self.alpha_verdict(inst, primitive, c), AlphaVerdict::Pass | AlphaVerdict::Unsure { pass: true })
     }
 
     /// The alpha test of a candidate: the material's alpha (base color
@@ -624,5 +799,114 @@ mod tests {
         assert_eq!(r.traced_instances(), vec![1]);
         assert_eq!(r.mesh_primitives(0).collect::<Vec<_>>(), vec![0]);
         assert_eq!(r.triangle_count(), 1);
+    }
+
+    /// A lat-long sphere of radius 1 at the origin (with pole slivers).
+    fn sphere(rings: u32, segments: u32) -> Mesh {
+        let mut positions = Vec::new();
+        for r in 0..=rings {
+            let th = std::f32::consts::PI * r as f32 / rings as f32;
+            for k in 0..segments {
+                let ph = std::f32::consts::TAU * k as f32 / segments as f32;
+                positions.push(Vec3::new(th.sin() * ph.cos(), th.cos(), th.sin() * ph.sin()));
+            }
+        }
+        let mut triangles = Vec::new();
+        for r in 0..rings {
+            for k in 0..segments {
+                let (a, b) = (r * segments + k, r * segments + (k + 1) % segments);
+                let (c, d) = (a + segments, b + segments);
+                triangles.push([a, b, c]);
+                triangles.push([b, d, c]);
+            }
+        }
+        let n = triangles.len();
+        Mesh { name: "sphere".into(), positions, triangles, triangle_materials: vec![0; n], ..Default::default() }
+    }
+
+    /// Deterministic uniform numbers in [0, 1).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f32 {
+            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (self.0 >> 40) as f32 / (1u64 << 24) as f32
+        }
+        fn point(&mut self, lo: f32, hi: f32) -> Vec3 {
+            Vec3::new(self.next(), self.next(), self.next()) * (hi - lo) + Vec3::splat(lo)
+        }
+    }
+
+    /// Rays from random points towards triangle interiors, edges and
+    /// vertices of random instances, some with a finite interval.
+    fn aimed_rays(s: &Scene, n: usize, rng: &mut Lcg) -> Vec<Ray> {
+        (0..n)
+            .map(|i| {
+                let inst = &s.instances[(rng.next() * s.instances.len() as f32) as usize];
+                let mesh = &s.meshes[inst.mesh as usize];
+                let [a, b, c] = mesh.triangle((rng.next() * mesh.triangles.len() as f32) as usize);
+                let (u, v) = match i % 3 {
+                    0 => (rng.next() * 0.5, rng.next() * 0.5),
+                    1 => (rng.next(), 0.0),
+                    _ => (0.0, 0.0),
+                };
+                let target = inst.transform.transform_point3(a + (b - a) * u + (c - a) * v);
+                let origin = rng.point(-6.0, 6.0);
+                let tmax = if i % 5 == 0 { rng.next() * 1.5 } else { f32::INFINITY };
+                Ray::new(origin, target - origin, if i % 7 == 0 { 0.3 } else { 0.0 }, tmax)
+            })
+            .collect()
+    }
+
+    fn keys(j: &Judged) -> Vec<(u32, u32)> {
+        let mut k: Vec<_> = j.possible.iter().map(RefHit::key).collect();
+        k.sort_unstable();
+        k
+    }
+
+    /// The BVH search gives the brute force's answers: the same exact hit,
+    /// doubts, possible answers and occlusion verdicts.
+    fn bvh_agrees_with_brute_force(s: &Scene, rays: &[Ray]) {
+        let r = Reference::new(s, true);
+        let mut hits = 0;
+        for (i, ray) in rays.iter().enumerate() {
+            let (bvh, brute) = (r.closest_judged(ray), r.closest_judged_brute(ray));
+            assert_eq!(bvh.hit, brute.hit, "ray {i} {ray:?}");
+            assert_eq!(bvh.doubts, brute.doubts, "ray {i} {ray:?}");
+            assert_eq!(keys(&bvh), keys(&brute), "ray {i} {ray:?}");
+            assert_eq!(bvh.miss_possible, brute.miss_possible, "ray {i}");
+            assert_eq!(r.closest(ray), brute.hit, "ray {i}");
+            assert_eq!(r.occluded(ray), brute.hit.is_some(), "ray {i}");
+            assert_eq!(r.occluded_judged(ray), r.occluded_judged_brute(ray), "ray {i}");
+            hits += brute.hit.is_some() as usize;
+        }
+        // Enough hits that the comparison means something.
+        assert!(hits * 3 > rays.len(), "{hits} hits of {}", rays.len());
+    }
+
+    #[test]
+    fn bvh_equals_brute_force_on_instanced_spheres() {
+        // Overlapping and coincident instances (ties), a rotated and scaled
+        // one, a mirrored one.
+        let transforms = [
+            Affine3A::IDENTITY,
+            Affine3A::IDENTITY,
+            Affine3A::from_translation(Vec3::new(1.2, 0.3, -0.5)),
+            Affine3A::from_scale_rotation_translation(
+                Vec3::new(2.0, 0.5, 1.0),
+                glam::Quat::from_rotation_y(0.7),
+                Vec3::new(-2.0, 1.0, 1.0),
+            ),
+            Affine3A::from_scale(Vec3::new(-1.0, 1.0, 1.0)) * Affine3A::from_translation(Vec3::new(0.0, -2.5, 0.0)),
+        ];
+        let s = scene(sphere(12, 16), &transforms, Material::default());
+        let rays = aimed_rays(&s, 3000, &mut Lcg(7));
+        bvh_agrees_with_brute_force(&s, &rays);
+    }
+
+    #[test]
+    fn bvh_equals_brute_force_on_the_default_scene() {
+        let s = crate::scene::procedural::default_scene();
+        let rays = aimed_rays(&s, 300, &mut Lcg(11));
+        bvh_agrees_with_brute_force(&s, &rays);
     }
 }

@@ -9,6 +9,7 @@
 pub mod cone;
 pub mod frame;
 pub mod plan;
+pub mod samples;
 pub mod settings;
 pub mod shade;
 pub mod stats;
@@ -22,9 +23,10 @@ use crate::scene::Scene;
 pub use cone::Cone;
 pub use frame::Frame;
 pub use plan::RenderPlan;
-pub use settings::{DebugView, Mode, Modes, RayKind, RayOrder, RenderSettings};
+pub use samples::render_samples;
+pub use settings::{DebugView, Mode, Modes, RayKind, RayOrder, RenderSettings, SpawnOffset};
 pub use stats::{Breakdown, RenderStats};
-pub use tiles::{render, render_cancellable};
+pub use tiles::{render, render_cancellable, render_with, RayQueries};
 
 /// A scene ready to render: the scene and its two-level BVH.
 pub struct World {

@@ -34,8 +34,9 @@ impl RenderPlan {
         let primary_only = matches!(settings.debug_view, DebugView::Normals | DebugView::Albedo);
         let used = used_materials(scene);
         let has_lights = !scene.lights.is_empty();
-        let mirrors = used.iter().any(|m| is_possible_mirror(m, settings));
-        let transmits = used.iter().any(|m| m.transmission > 0.0);
+        // --no-skip: act as if some material mirrored and transmitted.
+        let mirrors = settings.no_skip || used.iter().any(|m| is_possible_mirror(m, settings));
+        let transmits = settings.no_skip || used.iter().any(|m| m.transmission > 0.0);
         let mut reasons = Vec::new();
         let mut say = |on: bool, yes: &str, no: String| reasons.push(if on { yes.to_string() } else { no });
 

@@ -36,6 +36,19 @@ impl DebugView {
     }
 }
 
+/// How far a secondary ray's origin is moved off the surface it leaves.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SpawnOffset {
+    /// Past the hit point's rounding error bound (`shade::spawn_origin`):
+    /// no self-intersection at any scale.
+    #[default]
+    ErrorBound,
+    /// A fixed distance along the geometric normal, in world units (the
+    /// classic epsilon; for comparing against the error-bound method).
+    Fixed(f32),
+}
+
 /// Everything that decides what one frame traces.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -63,6 +76,12 @@ pub struct RenderSettings {
     /// Sub-pixel offset of the primary rays in pixels, in [-0.5, 0.5]
     /// (0,0 = pixel centres; the viewer jitters it to accumulate anti-aliasing).
     pub jitter: [f32; 2],
+    /// Origin offset of shadow, reflection and refraction rays.
+    pub spawn_offset: SpawnOffset,
+    /// Debug: trace what the render plan would skip because the scene
+    /// cannot use it (reflection/refraction bounces without mirrors or
+    /// glass), to show that skipping changes time, not the image.
+    pub no_skip: bool,
 }
 
 impl Default for RenderSettings {
@@ -82,6 +101,8 @@ impl Default for RenderSettings {
             ray_order: RayOrder::default(),
             debug_view: DebugView::Shaded,
             jitter: [0.0, 0.0],
+            spawn_offset: SpawnOffset::ErrorBound,
+            no_skip: false,
         }
     }
 }

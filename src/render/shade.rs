@@ -9,6 +9,7 @@ use crate::geom::numerics::gamma64;
 use crate::scene::{Light, LightKind, Material, Scene};
 
 use super::cone::{self, Cone};
+use super::settings::SpawnOffset;
 use super::World;
 
 /// Everything shading needs about a hit, in world space. Both normals face
@@ -263,6 +264,14 @@ pub fn spawn_origin(s: &Surface, n: Vec3) -> Vec3 {
         }
     }
     o
+}
+
+/// The origin of a ray leaving `s` on the side of `n` by the chosen method.
+pub fn spawn_origin_by(s: &Surface, n: Vec3, method: SpawnOffset) -> Vec3 {
+    match method {
+        SpawnOffset::ErrorBound => spawn_origin(s, n),
+        SpawnOffset::Fixed(eps) => s.position + n * eps,
+    }
 }
 
 /// The per-axis error bound behind `spawn_origin`, in world space, doubled

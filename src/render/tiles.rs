@@ -12,20 +12,65 @@ use rayon::prelude::*;
 
 use super::cone::Cone;
 use super::plan::{is_possible_mirror, RenderPlan};
-use super::settings::{DebugView, RayKind, RenderSettings};
+use super::settings::{DebugView, Mode, RayKind, RenderSettings};
 use super::shade;
 use super::{Frame, RenderStats, World};
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
-use crate::accel::{Hit, Ray, RayCost};
+use crate::accel::{Accel, Hit, Ray, RayCost};
 use crate::scene::{Camera, Light, HEADLIGHT_NAME};
 
 /// Paths whose weight falls below this spawn no further rays.
 const MIN_WEIGHT: f32 = 1e-3;
 
+/// Who answers the renderer's ray queries: the traversal over `Accel`
+/// (every frame), or the f64 reference (`reference::render`), so that both
+/// images come from one shading code.
+pub trait RayQueries: Sync {
+    /// Closest hits of one batch (`mode` and `hint` as the settings ask).
+    fn closest(&self, mode: Mode, hint: &TraceHint, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>);
+    /// Occlusion of one batch.
+    fn occluded(
+        &self,
+        mode: Mode,
+        hint: &TraceHint,
+        rays: &[Ray],
+        occluded: &mut [bool],
+        costs: Option<&mut [RayCost]>,
+    );
+}
+
+impl RayQueries for Accel {
+    fn closest(&self, mode: Mode, hint: &TraceHint, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
+        trace_closest_hinted(self, mode, hint, rays, hits, costs);
+    }
+
+    fn occluded(
+        &self,
+        mode: Mode,
+        hint: &TraceHint,
+        rays: &[Ray],
+        occluded: &mut [bool],
+        costs: Option<&mut [RayCost]>,
+    ) {
+        trace_occluded_hinted(self, mode, hint, rays, occluded, costs);
+    }
+}
+
 /// Renders one frame into `frame` (resized to the settings) on the current
 /// rayon pool.
 pub fn render(world: &World, camera: &Camera, settings: &RenderSettings, frame: &mut Frame) -> RenderStats {
-    render_recording(world, camera, settings, frame, None, None)
+    render_recording(world, camera, settings, frame, None, None, &world.accel)
+}
+
+/// Like [`render`], with every ray query answered by `queries`.
+pub fn render_with(
+    world: &World,
+    camera: &Camera,
+    settings: &RenderSettings,
+    frame: &mut Frame,
+    queries: &dyn RayQueries,
+) -> RenderStats {
+    render_recording(world, camera, settings, frame, None, None, queries)
 }
 
 /// Like [`render`], but gives up when `cancel` is set: every band of tiles
@@ -39,7 +84,7 @@ pub fn render_cancellable(
     frame: &mut Frame,
     cancel: &AtomicBool,
 ) -> RenderStats {
-    render_recording(world, camera, settings, frame, None, Some(cancel))
+    render_recording(world, camera, settings, frame, None, Some(cancel), &world.accel)
 }
 
 /// Rays of one kind as the renderer traced them, in tile order, with the
@@ -57,7 +102,7 @@ pub struct RaySet {
 pub fn record_rays(world: &World, camera: &Camera, settings: &RenderSettings, kind: RayKind) -> RaySet {
     let sink = Mutex::new(Vec::new());
     let mut frame = Frame::new(settings.width, settings.height);
-    render_recording(world, camera, settings, &mut frame, Some((kind, &sink)), None);
+    render_recording(world, camera, settings, &mut frame, Some((kind, &sink)), None, &world.accel);
     let mut tiles = sink.into_inner().unwrap_or_else(|e| e.into_inner());
     tiles.sort_by_key(|(tile, _, _)| *tile);
     let mut set = RaySet { width: settings.width, height: settings.height, ..Default::default() };
@@ -77,12 +122,13 @@ fn render_recording(
     frame: &mut Frame,
     sink: Sink,
     cancel: Option<&AtomicBool>,
+    queries: &dyn RayQueries,
 ) -> RenderStats {
     let start = Instant::now();
     frame.resize(settings.width, settings.height);
     let plan = RenderPlan::new(world, settings);
     let lights = frame_lights(world, camera);
-    let ctx = Ctx { world, camera, settings, plan: &plan, lights: &lights, sink };
+    let ctx = Ctx { world, camera, settings, plan: &plan, lights: &lights, sink, queries };
     let (w, ts) = (settings.width as usize, settings.tile_size.max(1) as usize);
     let mut stats = if w == 0 {
         RenderStats::default()
@@ -148,6 +194,7 @@ struct Ctx<'a> {
     plan: &'a RenderPlan,
     lights: &'a [Light],
     sink: Sink<'a>,
+    queries: &'a dyn RayQueries,
 }
 
 /// A ray waiting to be traced, with the pixel and weight it carries.
@@ -213,7 +260,7 @@ impl Ctx<'_> {
             // Primary rays are the whole tile, row by row (packet modes use the layout).
             let hint = TraceHint::new(kind, settings.packet_size, settings.ray_order);
             let hint = if kind == RayKind::Primary { hint.tile(tile.w) } else { hint };
-            trace_closest_hinted(&self.world.accel, settings.modes.get(kind), &hint, &s.rays, &mut s.hits, costs);
+            self.queries.closest(settings.modes.get(kind), &hint, &s.rays, &mut s.hits, costs);
             add_time(stats, kind, t.elapsed(), s.rays.len());
             if heatmap {
                 for (p, c) in s.paths.iter().zip(&s.costs) {
@@ -246,8 +293,7 @@ impl Ctx<'_> {
                 } else {
                     None
                 };
-                trace_occluded_hinted(
-                    &self.world.accel,
+                self.queries.occluded(
                     settings.modes.get(RayKind::Shadow),
                     &TraceHint::new(RayKind::Shadow, settings.packet_size, settings.ray_order),
                     &s.shadow_rays,
@@ -344,7 +390,7 @@ impl Ctx<'_> {
             path.weight * (surf.emissive + albedo * ((1.0 - surf.metallic) * diffuse_weight * shade::AMBIENT));
 
         if self.plan.direct_light {
-            let origin = shade::spawn_origin(&surf, surf.geometric_normal);
+            let origin = self.spawn_origin(&surf, surf.geometric_normal);
             for light in self.lights {
                 let Some((l, dist, radiance)) = shade::light_sample(light, surf.position) else { continue };
                 let contribution = path.weight * radiance * shade::brdf_cos(&surf, f0, l, view, diffuse_weight);
@@ -376,15 +422,20 @@ impl Ctx<'_> {
             let tw = path.weight * (Vec3::ONE - fresnel) * transmission * albedo;
             match shade::refract(ray.dir.normalize(), surf.shading_normal, eta) {
                 Some(t) if t.dot(surf.geometric_normal) < 0.0 => {
-                    self.spawn(s, shade::spawn_origin(&surf, -surf.geometric_normal), t, tw, path);
+                    self.spawn(s, self.spawn_origin(&surf, -surf.geometric_normal), t, tw, path);
                 }
                 _ => reflect_weight += (Vec3::ONE - fresnel) * transmission,
             }
         }
         if reflect_weight.max_element() > 0.0 && self.plan.reflection_rays {
             let r = shade::reflect(ray.dir.normalize(), &surf);
-            self.spawn(s, shade::spawn_origin(&surf, surf.geometric_normal), r, path.weight * reflect_weight, path);
+            self.spawn(s, self.spawn_origin(&surf, surf.geometric_normal), r, path.weight * reflect_weight, path);
         }
+    }
+
+    /// Where rays leaving `surf` on the side of `n` start (see `SpawnOffset`).
+    fn spawn_origin(&self, surf: &shade::Surface, n: Vec3) -> Vec3 {
+        shade::spawn_origin_by(surf, n, self.settings.spawn_offset)
     }
 
     fn spawn(&self, s: &mut Scratch, origin: Vec3, dir: Vec3, weight: Vec3, path: PathRay) {

@@ -1,0 +1,427 @@
+//! Run time against error (`raypack bench --error`): every knob of the
+//! renderer swept one at a time from the defaults, each configuration
+//! timed (medians of interleaved passes) and compared with a reference
+//! image (the renderer on exact f64 geometry at high supersampling, see
+//! `reference::render`) by FLIP and PSNR, and its rays with the f64
+//! reference ([`geometry`]). The report lists every configuration, the
+//! Pareto front of time against mean FLIP, and the equal-time and
+//! equal-error winners ([`summary`], [`plot`]).
+
+pub mod geometry;
+pub mod image;
+pub mod plot;
+pub mod summary;
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use crate::reference::Reference;
+use crate::render::{render_samples, Frame, Mode, RayKind, RenderSettings, SpawnOffset, World};
+use crate::scene::Camera;
+
+use super::Kind;
+pub use geometry::GeometryError;
+pub use image::ImageError;
+
+/// Depth of the reference image's bounces (deeper than any swept value,
+/// so that depth is an error like any other).
+pub const REFERENCE_DEPTH: u32 = 8;
+
+/// Frame budgets of the equal-time table, in ms.
+pub const TIME_BUDGETS: [f64; 2] = [33.0, 100.0];
+
+/// Mean FLIP of the equal-error table.
+pub const ERROR_BUDGET: f64 = 0.01;
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct ErrorOptions {
+    pub width: u32,
+    pub height: u32,
+    /// Samples per pixel of the reference image.
+    pub reference_samples: u32,
+    /// Timed passes per configuration (medians), after one untimed pass
+    /// that gives the image.
+    pub passes: usize,
+    /// Rays per kind compared with the reference per configuration (every
+    /// n-th ray of the set).
+    pub geometry_rays: usize,
+}
+
+impl Default for ErrorOptions {
+    fn default() -> Self {
+        ErrorOptions { width: 480, height: 270, reference_samples: 64, passes: 3, geometry_rays: 2000 }
+    }
+}
+
+/// One configuration: render settings, supersampling and resolution scale.
+#[derive(Clone, Debug, Serialize)]
+pub struct Config {
+    pub name: String,
+    /// The knob it turns ("default" for the defaults, "combination" for
+    /// several).
+    pub knob: String,
+    pub settings: RenderSettings,
+    pub samples: u32,
+    /// Rendered at this share of the report's resolution, resampled up.
+    pub scale: f32,
+    /// `--no-skip` also walks the TLAS for a lone instance.
+    pub no_skip: bool,
+}
+
+impl Config {
+    fn new(name: impl Into<String>, knob: &str, settings: RenderSettings) -> Config {
+        Config { name: name.into(), knob: knob.into(), settings, samples: 1, scale: 1.0, no_skip: false }
+    }
+}
+
+/// The configurations swept for a scene of bounding-box diagonal `diag`:
+/// one knob at a time from `base`, then a few combinations.
+pub fn configs(base: &RenderSettings, diag: f32) -> Vec<Config> {
+    let mut out = vec![Config::new("default", "default", base.clone())];
+    for kind in RayKind::ALL {
+        for mode in Mode::ALL {
+            if mode == base.modes.get(kind) {
+                continue;
+            }
+            let mut s = base.clone();
+            s.modes.set(kind, mode);
+            out.push(Config::new(format!("{} {}", kind.name(), mode.name()), "traversal mode", s));
+        }
+    }
+    for scale in [0.5f32, 0.75] {
+        out.push(Config { scale, ..Config::new(format!("scale {scale}"), "resolution scale", base.clone()) });
+    }
+    for depth in [0u32, 1, 2, 5] {
+        if depth != base.max_depth {
+            let s = RenderSettings { max_depth: depth, ..base.clone() };
+            out.push(Config::new(format!("depth {depth}"), "max depth", s));
+        }
+    }
+    for samples in [4u32, 16] {
+        out.push(Config { samples, ..Config::new(format!("{samples} samples"), "samples", base.clone()) });
+    }
+    out.push(Config::new("no shadows", "shadows", RenderSettings { shadows: false, ..base.clone() }));
+    out.push(Config::new("no reflections", "reflections", RenderSettings { reflections: false, ..base.clone() }));
+    out.push(Config::new("no refractions", "refractions", RenderSettings { refractions: false, ..base.clone() }));
+    for (name, eps) in [("offset 1e-4", 1e-4), ("offset 1e-3 scene", 1e-3 * diag)] {
+        let s = RenderSettings { spawn_offset: SpawnOffset::Fixed(eps), ..base.clone() };
+        out.push(Config::new(name, "secondary-ray offset", s));
+    }
+    out.push(Config {
+        no_skip: true,
+        ..Config::new("no skip", "no-skip (debug)", RenderSettings { no_skip: true, ..base.clone() })
+    });
+    // Combinations: anti-aliasing paid for by resolution or depth.
+    out.push(Config { scale: 0.5, samples: 4, ..Config::new("scale 0.5 + 4 samples", "combination", base.clone()) });
+    out.push(Config {
+        samples: 4,
+        ..Config::new("depth 2 + 4 samples", "combination", RenderSettings { max_depth: 2, ..base.clone() })
+    });
+    out
+}
+
+/// What one configuration measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct ConfigResult {
+    pub name: String,
+    pub knob: String,
+    pub settings: RenderSettings,
+    pub samples: u32,
+    pub scale: f32,
+    /// Median wall time of the whole (supersampled) frame, and its share
+    /// spent tracing rays.
+    pub frame_ms: f64,
+    pub trace_ms: f64,
+    pub flip_mean: f64,
+    pub flip_p95: f64,
+    pub flip_p99: f64,
+    /// None where the image equals the reference.
+    pub psnr: Option<f64>,
+    /// Per ray kind, this configuration's rays against the f64 reference.
+    pub geometry: Vec<GeometryError>,
+    /// Disagreements the f32 bounds do not explain, over all kinds.
+    pub geometric_failures: usize,
+    /// Its image is bit for bit that of the default configuration.
+    pub same_image_as_default: bool,
+    /// On the Pareto front of frame_ms against flip_mean.
+    pub pareto: bool,
+    /// File of its FLIP error map, relative to the report folder.
+    pub error_map: String,
+}
+
+/// A line of the equal-time table.
+#[derive(Clone, Debug, Serialize)]
+pub struct EqualTime {
+    pub budget_ms: f64,
+    /// Lowest mean FLIP within the budget (None: nothing fits).
+    pub winner: Option<String>,
+}
+
+/// The report of one scene and camera.
+#[derive(Clone, Debug, Serialize)]
+pub struct ErrorReport {
+    pub scene: String,
+    pub camera: String,
+    pub width: u32,
+    pub height: u32,
+    pub reference_samples: u32,
+    pub reference_depth: u32,
+    pub reference_ms: f64,
+    pub threads: usize,
+    pub cpu: String,
+    pub configs: Vec<ConfigResult>,
+    /// Names on the Pareto front, fastest first.
+    pub front: Vec<String>,
+    pub equal_time: Vec<EqualTime>,
+    /// Fastest with mean FLIP <= `ERROR_BUDGET` and no geometric failure.
+    pub equal_error: Option<String>,
+    /// The benchmark's ray sets (`bench::record`: reflection rays with
+    /// every surface a mirror) against the f64 reference, single mode.
+    pub bench_rays: Vec<GeometryError>,
+}
+
+/// Where the sweep is, for a progress bar: (stage, done, total).
+pub type Progress<'a> = &'a mut dyn FnMut(&str, u64, u64);
+
+/// A configuration's settings at its own resolution.
+fn scaled(c: &Config, opts: &ErrorOptions) -> RenderSettings {
+    let dim = |d: u32| ((d as f32 * c.scale).round() as u32).max(1);
+    RenderSettings { width: dim(opts.width), height: dim(opts.height), ..c.settings.clone() }
+}
+
+/// The reference image: `base` with exact geometry, `REFERENCE_DEPTH`
+/// bounces and `opts.reference_samples` stratified samples per pixel.
+pub fn reference_image(
+    world: &World,
+    reference: &Reference,
+    camera: &Camera,
+    base: &RenderSettings,
+    opts: &ErrorOptions,
+    progress: Progress,
+) -> (Frame, f64) {
+    let s = RenderSettings { width: opts.width, height: opts.height, max_depth: REFERENCE_DEPTH, ..base.clone() };
+    let n = opts.reference_samples.max(1);
+    let (frame, stats) =
+        render_samples(world, camera, &s, n, reference, |done| progress("reference image", done as u64, n as u64));
+    (frame, stats.wall.as_secs_f64() * 1e3)
+}
+
+/// Renders one configuration with the traversal: image at the report's
+/// resolution and stats.
+fn render_config(
+    world: &mut World,
+    camera: &Camera,
+    c: &Config,
+    opts: &ErrorOptions,
+) -> (Frame, crate::render::RenderStats) {
+    let s = scaled(c, opts);
+    let lone = world.accel.lone_instance;
+    if c.no_skip {
+        world.accel.lone_instance = None;
+    }
+    let (frame, stats) = render_samples(world, camera, &s, c.samples, &world.accel, |_| {});
+    world.accel.lone_instance = lone;
+    (image::resample(&frame, opts.width, opts.height), stats)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The geometric measures of configuration `c`'s own rays, every kind.
+fn config_geometry(
+    world: &World,
+    reference: &Reference,
+    camera: &Camera,
+    c: &Config,
+    opts: &ErrorOptions,
+) -> Vec<GeometryError> {
+    let s = scaled(c, opts);
+    Kind::ALL
+        .iter()
+        .map(|&kind| {
+            let set = super::record_kind(world, camera, &s, kind);
+            let mode = s.modes.get(kind.ray_kind());
+            geometry::measure(world, reference, mode, kind, &set.rays, opts.geometry_rays)
+        })
+        .collect()
+}
+
+/// Names of the configurations on the Pareto front of (time, error),
+/// fastest first: none other is at least as fast and as accurate and
+/// better in one.
+pub fn pareto_front(points: &[(String, f64, f64)]) -> Vec<String> {
+    let mut front: Vec<&(String, f64, f64)> = points
+        .iter()
+        .filter(|(_, t, e)| !points.iter().any(|(_, t2, e2)| t2 <= t && e2 <= e && (t2 < t || e2 < e)))
+        .collect();
+    front.sort_by(|a, b| a.1.total_cmp(&b.1));
+    front.into_iter().map(|p| p.0.clone()).collect()
+}
+
+/// Runs the sweep on `world` seen by `camera` and writes the report into
+/// `dir`: report.json, summary.md, pareto.png/.svg, reference.png, and a
+/// FLIP map per configuration under maps/.
+pub fn sweep(
+    world: &mut World,
+    camera: &Camera,
+    camera_name: &str,
+    opts: &ErrorOptions,
+    dir: &Path,
+    progress: Progress,
+) -> Result<ErrorReport> {
+    std::fs::create_dir_all(dir.join("maps")).with_context(|| format!("cannot create {}", dir.display()))?;
+    let base = RenderSettings { width: opts.width, height: opts.height, ..RenderSettings::default() };
+    let b = world.scene.bounds();
+    let diag = if b.is_empty() { 1.0 } else { b.diagonal().length() };
+    let configs = configs(&base, diag);
+
+    // The reference's scene is the world's (a clone: the sweep mutates the
+    // world's accel flags, never the scene).
+    let scene = world.scene.clone();
+    let reference = Reference::new(&scene, true);
+    let (reference_frame, reference_ms) = reference_image(world, &reference, camera, &base, opts, progress);
+    reference_frame.save_png(&dir.join("reference.png"), 1.0).context("cannot write reference.png")?;
+
+    // One untimed pass per configuration gives its image, then `passes`
+    // timed rounds over all configurations, the starting one rotating.
+    let n = configs.len();
+    let mut images = Vec::with_capacity(n);
+    for (i, c) in configs.iter().enumerate() {
+        images.push(render_config(world, camera, c, opts).0);
+        progress("images", i as u64 + 1, n as u64);
+    }
+    let mut times = vec![Vec::new(); n];
+    let total = (opts.passes.max(1) * n) as u64;
+    for p in 0..opts.passes.max(1) {
+        for k in 0..n {
+            let i = (k + p) % n;
+            let (_, stats) = render_config(world, camera, &configs[i], opts);
+            let b = stats.breakdown();
+            times[i].push((b.frame_ms, b.trace_ms));
+            progress("timing", (p * n + k) as u64 + 1, total);
+        }
+    }
+
+    let mut results = Vec::with_capacity(n);
+    for (i, c) in configs.iter().enumerate() {
+        let (err, map) = image::compare(&reference_frame, &images[i]);
+        let file = format!("maps/{}.png", slug(&c.name));
+        image::save_map(&map, opts.width, opts.height, &dir.join(&file))
+            .with_context(|| format!("cannot write {file}"))?;
+        let geometry = config_geometry(world, &reference, camera, c, opts);
+        progress("geometry", i as u64 + 1, n as u64);
+        let mut frame: Vec<f64> = times[i].iter().map(|t| t.0).collect();
+        let mut trace: Vec<f64> = times[i].iter().map(|t| t.1).collect();
+        results.push(ConfigResult {
+            name: c.name.clone(),
+            knob: c.knob.clone(),
+            settings: scaled(c, opts),
+            samples: c.samples,
+            scale: c.scale,
+            frame_ms: median(&mut frame),
+            trace_ms: median(&mut trace),
+            flip_mean: err.flip_mean,
+            flip_p95: err.flip_p95,
+            flip_p99: err.flip_p99,
+            psnr: err.psnr,
+            geometric_failures: geometry.iter().map(|g| g.failures).sum(),
+            geometry,
+            same_image_as_default: images[i] == images[0],
+            pareto: false,
+            error_map: file,
+        });
+    }
+    let points: Vec<(String, f64, f64)> = results.iter().map(|r| (r.name.clone(), r.frame_ms, r.flip_mean)).collect();
+    let front = pareto_front(&points);
+    for r in &mut results {
+        r.pareto = front.contains(&r.name);
+    }
+    let equal_time = TIME_BUDGETS
+        .iter()
+        .map(|&budget_ms| EqualTime {
+            budget_ms,
+            winner: results
+                .iter()
+                .filter(|r| r.frame_ms <= budget_ms)
+                .min_by(|a, b| a.flip_mean.total_cmp(&b.flip_mean))
+                .map(|r| r.name.clone()),
+        })
+        .collect();
+    let equal_error = results
+        .iter()
+        .filter(|r| r.flip_mean <= ERROR_BUDGET && r.geometric_failures == 0)
+        .min_by(|a, b| a.frame_ms.total_cmp(&b.frame_ms))
+        .map(|r| r.name.clone());
+
+    let bench_cfg = super::BenchConfig { width: opts.width, height: opts.height, ..Default::default() };
+    let bench_rays = super::record(world, camera, &bench_cfg)
+        .iter()
+        .map(|set| geometry::measure(world, &reference, Mode::Single, set.kind, &set.rays, opts.geometry_rays))
+        .collect();
+
+    let report = ErrorReport {
+        scene: world.scene.name.clone(),
+        camera: camera_name.into(),
+        width: opts.width,
+        height: opts.height,
+        reference_samples: opts.reference_samples,
+        reference_depth: REFERENCE_DEPTH,
+        reference_ms,
+        threads: rayon::current_num_threads(),
+        cpu: super::cpu_model(),
+        configs: results,
+        front,
+        equal_time,
+        equal_error,
+        bench_rays,
+    };
+    let json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(dir.join("report.json"), json + "\n").context("cannot write report.json")?;
+    std::fs::write(dir.join("summary.md"), summary::markdown(&report)).context("cannot write summary.md")?;
+    plot::pareto(&report, &dir.join("pareto.svg"), &dir.join("pareto.png"))?;
+    Ok(report)
+}
+
+/// A file-name form of a configuration name.
+pub fn slug(name: &str) -> String {
+    let s: String = name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '.' { c } else { '-' }).collect();
+    s.split('-').filter(|p| !p.is_empty()).collect::<Vec<_>>().join("-")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_front_keeps_exactly_the_undominated_points() {
+        let p = |n: &str, t: f64, e: f64| (n.to_string(), t, e);
+        let points = [p("a", 10.0, 0.1), p("b", 20.0, 0.05), p("c", 30.0, 0.06), p("d", 5.0, 0.2), p("e", 20.0, 0.05)];
+        // c is dominated by b; b and e tie (both kept).
+        assert_eq!(pareto_front(&points), vec!["d", "a", "b", "e"]);
+    }
+
+    #[test]
+    fn every_knob_is_swept_once_from_the_defaults() {
+        let base = RenderSettings::default();
+        let c = configs(&base, 10.0);
+        assert_eq!(c[0].name, "default");
+        let names: Vec<&str> = c.iter().map(|c| c.name.as_str()).collect();
+        let mut unique = names.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), names.len(), "{names:?}");
+        // Each one-knob configuration differs from the defaults in one place.
+        for k in c.iter().filter(|k| k.knob != "combination" && k.knob != "default") {
+            let d = Config::new("", "", base.clone());
+            let differs = (k.settings != d.settings) as u32 + (k.samples != 1) as u32 + (k.scale != 1.0) as u32;
+            assert_eq!(differs, 1, "{}", k.name);
+        }
+        assert!(c.iter().any(|k| matches!(k.settings.spawn_offset, SpawnOffset::Fixed(e) if (e - 1e-2).abs() < 1e-8)));
+        assert_eq!(slug("offset 1e-3 scene"), "offset-1e-3-scene");
+    }
+}
