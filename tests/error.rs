@@ -280,3 +280,36 @@ fn bench_error_on_the_default_scene_writes_the_report() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--report"));
 }
+
+#[test]
+fn render_supersamples_and_renders_the_reference() {
+    let dir = std::env::temp_dir().join(format!("raypack-render-samples-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let render = |name: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_raypack"))
+            .args(["render", "--width", "48", "--height", "27", "--out"])
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        image::open(&out).unwrap().to_rgb8()
+    };
+    let one = render("one.png", &[]);
+    let four = render("four.png", &["--samples", "4"]);
+    let reference = render("reference.png", &["--reference", "--samples", "4"]);
+    // Anti-aliasing changes edge pixels, not the whole image.
+    let differing = one.pixels().zip(four.pixels()).filter(|(a, b)| a != b).count();
+    assert!(differing > 0 && differing < one.len() / 3 / 2, "{differing} of {}", one.len() / 3);
+    // The same samples on exact geometry: nearly the same image (geometry
+    // agrees; only rays within f32 error of an edge may differ).
+    let off = four.pixels().zip(reference.pixels()).filter(|(a, b)| a != b).count();
+    assert!(off * 50 < four.len() / 3, "{off} pixels differ from the reference render");
+    std::fs::remove_dir_all(&dir).unwrap();
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_raypack"))
+        .args(["render", "--out", "/tmp/x.png", "--samples", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+}
