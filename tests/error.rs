@@ -253,6 +253,14 @@ fn the_report_of_a_tiny_scene_has_every_field_and_a_front() {
     assert!(report.front.iter().all(|n| svg.contains(n.as_str())), "front labels in the plot");
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     assert!(md.contains("Equal time") && md.contains("Equal error") && md.contains("Pareto front"));
+    // The viewer's panel reads it back whole; a folder without one is a clear error.
+    let back = error::load_report(&dir).unwrap();
+    assert_eq!(back.front, report.front);
+    assert_eq!(back.equal_error, report.equal_error);
+    let names = |r: &error::ErrorReport| r.configs.iter().map(|c| c.name.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&back), names(&report));
+    let missing = error::load_report(&dir.join("maps")).unwrap_err().to_string();
+    assert!(missing.contains("report.json"), "{missing}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -312,4 +320,18 @@ fn render_supersamples_and_renders_the_reference() {
         .output()
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
+}
+
+#[test]
+fn the_viewer_refuses_a_folder_without_a_report() {
+    // The report is read before any window opens: a clear error, no display needed.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_raypack"))
+        .args(["view", "--report", "/nonexistent-raypack-report"])
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("/nonexistent-raypack-report/report.json"), "{err}");
 }

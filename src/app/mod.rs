@@ -14,6 +14,7 @@ pub mod jobs;
 pub mod loader;
 pub mod overlay;
 pub mod present;
+pub mod report;
 pub mod window;
 
 use std::path::{Path, PathBuf};
@@ -34,6 +35,8 @@ pub struct ViewOptions {
     pub frames: Option<u64>,
     /// Write the last presented frame (with the overlay) here on exit.
     pub screenshot: Option<PathBuf>,
+    /// A `raypack bench --error` report for the overlay's Error report section.
+    pub report: Option<raypack::bench::error::ErrorReport>,
 }
 
 /// The `raypack view` command line (also what plain `raypack` runs).
@@ -56,6 +59,9 @@ pub struct ViewArgs {
     /// On exit, write the last frame as shown (with the overlay) to this PNG.
     #[arg(long)]
     pub screenshot: Option<PathBuf>,
+    /// Show this `raypack bench --error --report DIR` report in the overlay.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
 }
 
 /// Runs `raypack view`: merges defaults, the config file and the command line, then opens the viewer.
@@ -63,7 +69,8 @@ pub fn run_cli(args: ViewArgs) -> anyhow::Result<()> {
     let mut config = Config::load(args.config.as_deref())?;
     config.apply(&CliOverrides { width: args.width, height: args.height });
     let scene = raypack::scene::scene_file(args.scene.as_deref()).map(Path::to_path_buf);
-    run(ViewOptions { scene, config, frames: args.frames, screenshot: args.screenshot })
+    let report = args.report.as_deref().map(raypack::bench::error::load_report).transpose()?;
+    run(ViewOptions { scene, config, frames: args.frames, screenshot: args.screenshot, report })
 }
 
 /// Opens the viewer and runs until the window closes.

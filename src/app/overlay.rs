@@ -182,11 +182,13 @@ pub struct Overlay {
     pub perf: Perf,
     /// The camera options last copied, shown under Camera.
     pub copied: Option<String>,
+    /// The `--report` given to the viewer (see `report::ui`).
+    pub report: Option<raypack::bench::error::ErrorReport>,
 }
 
 impl Overlay {
     pub fn new(visible: bool, now: Instant) -> Overlay {
-        Overlay { visible, notices: Vec::new(), next_notice: 0, perf: Perf::new(now), copied: None }
+        Overlay { visible, notices: Vec::new(), next_notice: 0, perf: Perf::new(now), copied: None, report: None }
     }
 
     /// Adds a notice (an identical one still shown is not repeated); returns its id.
@@ -235,6 +237,15 @@ impl Overlay {
                     egui::CollapsingHeader::new("Scene").show(ui, |ui| scene(ui, facts));
                     egui::CollapsingHeader::new("Keys").show(ui, |ui| keys(ui, facts.keys));
                 });
+            if let Some(r) = &self.report {
+                egui::Window::new("Error report")
+                    .default_pos([room.max.x - 380.0, room.min.y])
+                    .default_width(360.0)
+                    .max_height(room.height() - 32.0)
+                    .constrain_to(room)
+                    .vscroll(true)
+                    .show(ui.ctx(), |ui| super::report::ui(ui, r));
+            }
         }
         commands
     }

@@ -143,7 +143,7 @@ pub struct App {
 
 impl App {
     pub fn new(opts: ViewOptions, proxy: EventLoopProxy<Wake>) -> anyhow::Result<App> {
-        let ViewOptions { scene, config, frames, screenshot } = opts;
+        let ViewOptions { scene, config, frames, screenshot, report } = opts;
         let wake: Arc<dyn Fn() + Send + Sync> = {
             let proxy = proxy.clone();
             Arc::new(move || {
@@ -154,6 +154,7 @@ impl App {
         let mut loader = Loader::new(wake);
         let now = Instant::now();
         let mut overlay = Overlay::new(config.view.overlay, now);
+        overlay.report = report;
 
         let started = Instant::now();
         let world = World::new(raypack::scene::procedural::default_scene(), &BuildSettings::default());

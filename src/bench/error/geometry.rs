@@ -8,7 +8,7 @@
 //! tmin, or of a tie. Failures are the exact mode's target (zero).
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
 use crate::accel::{Hit, Ray};
@@ -18,9 +18,9 @@ use crate::render::{Mode, World};
 use super::super::Kind;
 
 /// The measures of one ray kind.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct GeometryError {
-    pub kind: &'static str,
+    pub kind: String,
     /// Rays compared (every `stride`-th ray of the set).
     pub rays: usize,
     pub stride: usize,
@@ -123,7 +123,7 @@ pub fn measure(
     dts.sort_by(f64::total_cmp);
     let pct = |p: f64| if dts.is_empty() { 0.0 } else { dts[((dts.len() - 1) as f64 * p).round() as usize] };
     GeometryError {
-        kind: kind.name(),
+        kind: kind.name().into(),
         rays: n,
         stride,
         hit_miss_disagreement: share(outcomes.iter().filter(|o| o.disagree).count(), n),

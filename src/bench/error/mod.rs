@@ -15,7 +15,7 @@ pub mod summary;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::reference::Reference;
 use crate::render::{render_samples, Frame, Mode, RayKind, RenderSettings, SpawnOffset, World};
@@ -124,7 +124,7 @@ pub fn configs(base: &RenderSettings, diag: f32) -> Vec<Config> {
 }
 
 /// What one configuration measured.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ConfigResult {
     pub name: String,
     pub knob: String,
@@ -153,7 +153,7 @@ pub struct ConfigResult {
 }
 
 /// A line of the equal-time table.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EqualTime {
     pub budget_ms: f64,
     /// Lowest mean FLIP within the budget (None: nothing fits).
@@ -161,7 +161,7 @@ pub struct EqualTime {
 }
 
 /// The report of one scene and camera.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ErrorReport {
     pub scene: String,
     pub camera: String,
@@ -385,6 +385,13 @@ pub fn sweep(
     std::fs::write(dir.join("summary.md"), summary::markdown(&report)).context("cannot write summary.md")?;
     plot::pareto(&report, &dir.join("pareto.svg"), &dir.join("pareto.png"))?;
     Ok(report)
+}
+
+/// Reads the report.json a sweep wrote into `dir`.
+pub fn load_report(dir: &Path) -> Result<ErrorReport> {
+    let path = dir.join("report.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not a raypack bench --error report", path.display()))
 }
 
 /// A file-name form of a configuration name.
