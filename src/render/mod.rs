@@ -13,6 +13,7 @@ pub mod samples;
 pub mod settings;
 pub mod shade;
 pub mod stats;
+pub mod tile_cull;
 pub mod tiles;
 
 use std::time::{Duration, Instant};

@@ -14,9 +14,12 @@ use super::cone::Cone;
 use super::plan::{is_possible_mirror, RenderPlan};
 use super::settings::{DebugView, Mode, RayKind, RenderSettings};
 use super::shade;
+use super::tile_cull::TilePyramid;
 use super::{Frame, RenderStats, World};
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
 use crate::accel::{Accel, Hit, Ray, RayCost};
+use crate::geom::Aabb;
+use crate::scene::camera::RayBasis;
 use crate::scene::{Camera, Light, HEADLIGHT_NAME};
 
 /// Paths whose weight falls below this spawn no further rays.
@@ -128,7 +131,8 @@ fn render_recording(
     frame.resize(settings.width, settings.height);
     let plan = RenderPlan::new(world, settings);
     let lights = frame_lights(world, camera);
-    let ctx = Ctx { world, camera, settings, plan: &plan, lights: &lights, sink, queries };
+    let scene_bounds = world.accel.bounds();
+    let ctx = Ctx { world, camera, settings, plan: &plan, lights: &lights, scene_bounds, sink, queries };
     let (w, ts) = (settings.width as usize, settings.tile_size.max(1) as usize);
     let mut stats = if w == 0 {
         RenderStats::default()
@@ -193,6 +197,8 @@ struct Ctx<'a> {
     settings: &'a RenderSettings,
     plan: &'a RenderPlan,
     lights: &'a [Light],
+    /// The TLAS root's box: camera rays of a tile that misses it are not traced.
+    scene_bounds: Aabb,
     sink: Sink<'a>,
     queries: &'a dyn RayQueries,
 }
@@ -260,7 +266,11 @@ impl Ctx<'_> {
             // Primary rays are the whole tile, row by row (packet modes use the layout).
             let hint = TraceHint::new(kind, settings.packet_size, settings.ray_order);
             let hint = if kind == RayKind::Primary { hint.tile(tile.w) } else { hint };
-            self.queries.closest(settings.modes.get(kind), &hint, &s.rays, &mut s.hits, costs);
+            // Heatmaps count the traversal's own work, so they trace every ray.
+            let culled = kind == RayKind::Primary && !heatmap && self.tile_misses_scene(tile);
+            if !culled {
+                self.queries.closest(settings.modes.get(kind), &hint, &s.rays, &mut s.hits, costs);
+            }
             add_time(stats, kind, t.elapsed(), s.rays.len());
             if heatmap {
                 for (p, c) in s.paths.iter().zip(&s.costs) {
@@ -331,19 +341,32 @@ impl Ctx<'_> {
         }
     }
 
-    fn primary_rays(&self, tile: &Tile, s: &mut Scratch) {
+    /// The direction of the camera ray through pixel (x, y) of the image.
+    #[inline]
+    fn pixel_direction(&self, basis: &RayBasis, x: usize, y: usize) -> Vec3 {
         let (w, h) = (self.settings.width as f32, self.settings.height as f32);
-        let aspect = w / h;
         let [jx, jy] = self.settings.jitter;
+        let px = x as f32 + 0.5 + jx;
+        let py = y as f32 + 0.5 + jy;
+        basis.direction(2.0 * px / w - 1.0, 1.0 - 2.0 * py / h)
+    }
+
+    /// Every camera ray of `tile` misses the scene's box (see `tile_cull`).
+    fn tile_misses_scene(&self, tile: &Tile) -> bool {
+        let basis = self.camera.ray_basis(self.settings.width as f32 / self.settings.height as f32);
+        let (x0, y0, x1, y1) = (tile.x0, tile.y0, tile.x0 + tile.w - 1, tile.y0 + tile.h - 1);
+        let corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)].map(|(x, y)| self.pixel_direction(&basis, x, y));
+        TilePyramid::new(self.camera.position, corners).misses(&self.scene_bounds)
+    }
+
+    fn primary_rays(&self, tile: &Tile, s: &mut Scratch) {
         let cone = Cone::primary(self.camera.yfov, self.settings.height);
-        let basis = self.camera.ray_basis(aspect);
+        let basis = self.camera.ray_basis(self.settings.width as f32 / self.settings.height as f32);
         s.rays.clear();
         s.paths.clear();
         for y in 0..tile.h {
             for x in 0..tile.w {
-                let px = (tile.x0 + x) as f32 + 0.5 + jx;
-                let py = (tile.y0 + y) as f32 + 0.5 + jy;
-                let dir = basis.direction(2.0 * px / w - 1.0, 1.0 - 2.0 * py / h);
+                let dir = self.pixel_direction(&basis, tile.x0 + x, tile.y0 + y);
                 s.rays.push(Ray::new(self.camera.position, dir, 0.0, f32::INFINITY));
                 s.paths.push(PathRay { pixel: (y * tile.w + x) as u32, weight: Vec3::ONE, depth: 0, cone });
             }

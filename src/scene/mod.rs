@@ -140,17 +140,25 @@ impl Scene {
     }
 
     /// Builds every texture's mip-maps (in parallel), filtering those a
-    /// material samples as color (base color, emissive) in linear light.
+    /// material samples as color (base color, emissive) in linear light and
+    /// keeping the alpha coverage of base colors that are alpha-tested.
     pub fn build_mips(&mut self) {
-        let mut srgb = vec![false; self.textures.len()];
+        let mut uses = vec![texture::MipUse::DATA; self.textures.len()];
         for m in &self.materials {
             for t in [&m.base_color_texture, &m.emissive_texture].into_iter().flatten() {
-                if let Some(s) = srgb.get_mut(t.texture as usize) {
-                    *s = true;
+                if let Some(u) = uses.get_mut(t.texture as usize) {
+                    u.srgb = true;
+                }
+            }
+            // The test is factor * texel >= cutoff: the texel's own cutoff.
+            let cutoff = m.alpha_mode.cutoff().filter(|_| m.base_color.w > 0.0).map(|c| c / m.base_color.w);
+            if let (Some(c), Some(t)) = (cutoff, &m.base_color_texture) {
+                if let Some(u) = uses.get_mut(t.texture as usize) {
+                    u.alpha_cutoff.get_or_insert(c);
                 }
             }
         }
-        texture::build_mips(&mut self.textures, &srgb);
+        texture::build_mips(&mut self.textures, &uses);
     }
 
     /// A camera by index or by name.

@@ -77,9 +77,24 @@ pub struct Image {
 /// of the one before (rounded down, at least 1).
 #[derive(Debug, Default, PartialEq)]
 pub struct MipChain {
-    /// The levels were filtered as sRGB colors (else as linear data).
-    pub srgb: bool,
+    /// How the levels were filtered.
+    pub usage: MipUse,
     pub levels: Vec<Image>,
+}
+
+/// How materials use a texture, which decides how its levels are filtered.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MipUse {
+    /// Colors, filtered in linear light (else data, filtered as stored).
+    pub srgb: bool,
+    /// Alpha-tested: texel alpha at or above this passes. Each level's alpha
+    /// is then scaled to keep the base level's coverage (see `coverage_scale`).
+    pub alpha_cutoff: Option<f32>,
+}
+
+impl MipUse {
+    pub const DATA: MipUse = MipUse { srgb: false, alpha_cutoff: None };
+    pub const COLOR: MipUse = MipUse { srgb: true, alpha_cutoff: None };
 }
 
 /// A glTF texture: an image plus a sampler. Raw bytes are kept; the user
@@ -294,20 +309,20 @@ impl Texture {
 }
 
 /// Builds the mip chain of every texture (in parallel; an image shared by
-/// textures of the same encoding is filtered once). `srgb[i]` says texture
-/// `i` holds colors (filtered in linear light) rather than data.
-pub fn build_mips(textures: &mut [Texture], srgb: &[bool]) {
-    let mut jobs: Vec<(Arc<Image>, bool)> = Vec::new();
+/// textures of the same use is filtered once). `uses[i]` says how texture
+/// `i` is used (a texture without an entry is data).
+pub fn build_mips(textures: &mut [Texture], uses: &[MipUse]) {
+    let mut jobs: Vec<(Arc<Image>, MipUse)> = Vec::new();
     let mut slot = Vec::with_capacity(textures.len());
     for (i, t) in textures.iter().enumerate() {
-        let key = (t.image.clone(), srgb.get(i).copied().unwrap_or(false));
-        let j = jobs.iter().position(|(im, s)| Arc::ptr_eq(im, &key.0) && *s == key.1).unwrap_or_else(|| {
+        let key = (t.image.clone(), uses.get(i).copied().unwrap_or_default());
+        let j = jobs.iter().position(|(im, u)| Arc::ptr_eq(im, &key.0) && *u == key.1).unwrap_or_else(|| {
             jobs.push(key);
             jobs.len() - 1
         });
         slot.push(j);
     }
-    let chains: Vec<Arc<MipChain>> = jobs.par_iter().map(|(image, srgb)| Arc::new(mip_chain(image, *srgb))).collect();
+    let chains: Vec<Arc<MipChain>> = jobs.par_iter().map(|(image, usage)| Arc::new(mip_chain(image, *usage))).collect();
     for (t, j) in textures.iter_mut().zip(slot) {
         t.mips = chains[j].clone();
     }
@@ -317,9 +332,13 @@ pub fn build_mips(textures: &mut [Texture], srgb: &[bool]) {
 /// its footprint (2x2 texels for even sides; fractional weights on odd
 /// sides, so no texel is dropped or counted twice), computed in linear
 /// float from the unquantised level before and then encoded to 8 bits.
-pub fn mip_chain(image: &Image, srgb: bool) -> MipChain {
+/// With an alpha cutoff, each encoded level's alpha is scaled to keep the
+/// base level's coverage (the filtered chain itself stays unscaled).
+pub fn mip_chain(image: &Image, usage: MipUse) -> MipChain {
+    let srgb = usage.srgb;
     let (mut w, mut h) = (image.width as usize, image.height as usize);
     let mut cur: Vec<Vec4> = image.rgba8.chunks_exact(4).map(|t| decode([t[0], t[1], t[2], t[3]], srgb)).collect();
+    let base_coverage = usage.alpha_cutoff.map(|c| (c, coverage(&cur, c, 1.0)));
     let mut levels = Vec::new();
     while w > 1 || h > 1 {
         let (nw, nh) = ((w / 2).max(1), (h / 2).max(1));
@@ -337,11 +356,50 @@ pub fn mip_chain(image: &Image, srgb: bool) -> MipChain {
                 *out = wy[y].iter().map(|&(j, f)| tmp[j * nw + x] * f).sum();
             }
         });
-        let rgba8 = next.iter().flat_map(|c| encode(*c, srgb)).collect();
+        let alpha_scale = base_coverage.map_or(1.0, |(cutoff, target)| coverage_scale(&next, cutoff, target));
+        let rgba8 = next.iter().flat_map(|c| encode(c.with_w((c.w * alpha_scale).min(1.0)), srgb)).collect();
         levels.push(Image { width: nw as u32, height: nh as u32, rgba8 });
         (cur, w, h) = (next, nw, nh);
     }
-    MipChain { srgb, levels }
+    MipChain { usage, levels }
+}
+
+/// The fraction of `texels` whose alpha, times `scale`, passes `cutoff`.
+fn coverage(texels: &[Vec4], cutoff: f32, scale: f32) -> f32 {
+    let passing = texels.iter().filter(|t| (t.w * scale).min(1.0) >= cutoff).count();
+    passing as f32 / texels.len().max(1) as f32
+}
+
+/// The alpha scale that gives a filtered level the `target` coverage at
+/// `cutoff`: box-filtered alpha regresses to the mean, so alpha-tested
+/// foliage thins out (or fills in) with distance unless each level's alpha
+/// is rescaled (I. Castaño, "Computing Alpha Mipmaps", 2010: a bisection
+/// on the scale, coverage being monotonic in it).
+fn coverage_scale(level: &[Vec4], cutoff: f32, target: f32) -> f32 {
+    // Within a texel of the target already: alpha stays as filtered.
+    if (coverage(level, cutoff, 1.0) - target).abs() * level.len() as f32 <= 1.0 {
+        return 1.0;
+    }
+    let (mut lo, mut hi) = (0.0f32, 4.0f32);
+    if coverage(level, cutoff, hi) < target {
+        return hi;
+    }
+    for _ in 0..20 {
+        let mid = 0.5 * (lo + hi);
+        if coverage(level, cutoff, mid) < target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    // The smallest scale found that reaches the target, or the one just
+    // below it if that lands nearer (coverage moves in steps of a texel).
+    let (at_lo, at_hi) = (coverage(level, cutoff, lo), coverage(level, cutoff, hi));
+    if (target - at_lo).abs() < (at_hi - target).abs() {
+        lo
+    } else {
+        hi
+    }
 }
 
 /// For each of `m` output texels over `n` input texels, the inputs its
@@ -417,7 +475,7 @@ mod tests {
         let px = [[0, 0, 0, 0], [100, 0, 0, 0], [200, 0, 0, 0], [40, 0, 0, 0]];
         let row2 = [[20, 0, 0, 0], [80, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]];
         let img = Image { width: 4, height: 2, rgba8: [px, row2].concat().concat() };
-        let chain = mip_chain(&img, false);
+        let chain = mip_chain(&img, MipUse::DATA);
         assert_eq!(chain.levels.len(), 2);
         assert_eq!((chain.levels[0].width, chain.levels[0].height), (2, 1));
         assert_eq!(chain.levels[0].rgba8[0], 50); // (0 + 100 + 20 + 80) / 4
@@ -430,7 +488,7 @@ mod tests {
     fn odd_sides_weigh_every_texel_by_its_coverage() {
         // 3x1 -> 1x1: the exact mean of the three texels, not of two.
         let img = Image { width: 3, height: 1, rgba8: [[30u8, 0, 0, 255], [60, 0, 0, 255], [240, 0, 0, 255]].concat() };
-        let chain = mip_chain(&img, false);
+        let chain = mip_chain(&img, MipUse::DATA);
         assert_eq!(chain.levels.len(), 1);
         assert_eq!(chain.levels[0].rgba8[..4], [110, 0, 0, 255]);
         // 5 -> 2: weights 1, 1, 0.5 | 0.5, 1, 1 (over 2.5 texels each).
@@ -439,7 +497,7 @@ mod tests {
         assert_eq!(w[1], vec![(2, 0.2), (3, 0.4), (4, 0.4)]);
         // A 7x5 image reaches 1x1 through 3x2 and 1x1.
         let big = Image { width: 7, height: 5, rgba8: vec![128; 7 * 5 * 4] };
-        let sizes: Vec<_> = mip_chain(&big, true).levels.iter().map(|l| (l.width, l.height)).collect();
+        let sizes: Vec<_> = mip_chain(&big, MipUse::COLOR).levels.iter().map(|l| (l.width, l.height)).collect();
         assert_eq!(sizes, vec![(3, 2), (1, 1)]);
     }
 
@@ -447,8 +505,43 @@ mod tests {
     fn srgb_levels_average_in_linear_light() {
         // Black and white average to linear 0.5, which is sRGB 188, not 128.
         let img = Image { width: 2, height: 1, rgba8: [[0u8, 0, 0, 255], [255, 255, 255, 255]].concat() };
-        assert_eq!(mip_chain(&img, true).levels[0].rgba8[..4], [188, 188, 188, 255]);
-        assert_eq!(mip_chain(&img, false).levels[0].rgba8[..4], [128, 128, 128, 255]);
+        assert_eq!(mip_chain(&img, MipUse::COLOR).levels[0].rgba8[..4], [188, 188, 188, 255]);
+        assert_eq!(mip_chain(&img, MipUse::DATA).levels[0].rgba8[..4], [128, 128, 128, 255]);
+    }
+
+    #[test]
+    fn alpha_tested_levels_keep_the_base_coverage() {
+        // Foliage-like: alpha noise (uniform in [0, 0.77]) whose mean lies
+        // below the cutoff 0.5, so 35% of the base texels pass.
+        let (w, h) = (64u32, 64u32);
+        let px: Vec<[u8; 4]> =
+            (0..w * h).map(|i| [30, 140, 20, ((i.wrapping_mul(2654435761) >> 16) % 197) as u8]).collect();
+        let img = Image { width: w, height: h, rgba8: px.concat() };
+        let cov = |l: &Image| {
+            let a: Vec<u8> = l.rgba8.chunks_exact(4).map(|t| t[3]).collect();
+            a.iter().filter(|&&a| a as f32 / 255.0 >= 0.5).count() as f32 / a.len() as f32
+        };
+        let base = cov(&img);
+        assert!((base - 0.35).abs() < 0.03, "{base}");
+        let plain = mip_chain(&img, MipUse::COLOR);
+        let kept = mip_chain(&img, MipUse { srgb: true, alpha_cutoff: Some(0.5) });
+        assert_eq!(plain.levels.len(), kept.levels.len());
+        for (k, (p, c)) in plain.levels.iter().zip(&kept.levels).enumerate() {
+            let n = (c.width * c.height) as f32;
+            if n >= 16.0 {
+                let got = cov(c);
+                assert!((got - base).abs() <= 1.0 / n + 0.02, "level {}: coverage {got}, base {base}", k + 1);
+            }
+            // Only alpha is rescaled.
+            let rgb = |l: &Image| l.rgba8.chunks_exact(4).flat_map(|t| [t[0], t[1], t[2]]).collect::<Vec<_>>();
+            assert_eq!(rgb(p), rgb(c), "level {}", k + 1);
+        }
+        // Plain box-filtered alpha regresses to the mean: the foliage thins out.
+        assert!(cov(&plain.levels[2]) < 0.5 * base, "{}", cov(&plain.levels[2]));
+        // An opaque texture in an alpha-tested material stays opaque.
+        let opaque = Image { width: 8, height: 8, rgba8: [10u8, 20, 30, 255].repeat(64) };
+        let chain = mip_chain(&opaque, MipUse { srgb: true, alpha_cutoff: Some(0.5) });
+        assert!(chain.levels.iter().all(|l| l.rgba8.chunks_exact(4).all(|t| t[3] == 255)));
     }
 
     #[test]
@@ -460,7 +553,7 @@ mod tests {
         }
         for (wrap, right_edge) in [(Wrap::Repeat, 0.25), (Wrap::ClampToEdge, 0.0)] {
             let mut t = tex(4, 4, &px, wrap);
-            build_mips(std::slice::from_mut(&mut t), &[false]);
+            build_mips(std::slice::from_mut(&mut t), &[MipUse::DATA]);
             // Just past the right edge of level 1: repeat blends in the
             // left (bright) column, clamp stays at the dark right column.
             let s = t.sample_lod(Vec2::new(0.999, 0.5), 1.0, false);
@@ -475,7 +568,7 @@ mod tests {
         let px: Vec<[u8; 4]> =
             (0..64).map(|i| if (i % 8 + i / 8) % 2 == 0 { [255, 255, 255, 255] } else { [0, 0, 0, 255] }).collect();
         let mut t = tex(8, 8, &px, Wrap::Repeat);
-        build_mips(std::slice::from_mut(&mut t), &[false]);
+        build_mips(std::slice::from_mut(&mut t), &[MipUse::DATA]);
         assert_eq!(t.mips.levels.len(), 3);
         let centre = Vec2::splat(0.5 / 8.0);
         assert_eq!(t.sample_lod(centre, 0.0, false).x, 1.0, "magnified: base texel");
