@@ -459,11 +459,27 @@ pub fn slab_group<S: Simd>(
     grow: Option<S::F>,
     depth: bool,
 ) -> (S::M, S::F) {
+    slab_group_box(s, r, g, node.min, node.max, tmin, tcull, grow, depth)
+}
+
+/// [`slab_group`] of the box `lo`..`hi` (a child slot of a wide node).
+#[inline(always)]
+pub fn slab_group_box<S: Simd>(
+    s: S,
+    r: &Soa,
+    g: usize,
+    lo: [f32; 3],
+    hi: [f32; 3],
+    tmin: &[f32],
+    tcull: S::F,
+    grow: Option<S::F>,
+    depth: bool,
+) -> (S::M, S::F) {
     let b = g * S::LANES;
     let o = [s.load(&r.ox[b..]), s.load(&r.oy[b..]), s.load(&r.oz[b..])];
     let inv = [s.load(&r.ix[b..]), s.load(&r.iy[b..]), s.load(&r.iz[b..])];
     let kz = if depth { Some((s.mask(r.perm_bits[g][4]), s.mask(r.perm_bits[g][5]))) } else { None };
-    slab_core(s, o, inv, s.load(&tmin[b..]), r.robust[g], node, tcull, grow, kz)
+    slab_core(s, o, inv, s.load(&tmin[b..]), r.robust[g], lo, hi, tcull, grow, kz)
 }
 
 /// As [`slab_group`] for the lanes `idx[..LANES]` of `r` (gathered).
@@ -488,7 +504,7 @@ pub fn slab_gather<S: Simd>(
             robust |= ((r.robust[g] >> l) & 1) << k;
         }
     }
-    slab_core(s, [ox, oy, oz], [ix, iy, iz], tmin, robust, node, tcull, grow, kz)
+    slab_core(s, [ox, oy, oz], [ix, iy, iz], tmin, robust, node.min, node.max, tcull, grow, kz)
 }
 
 #[inline(always)]
@@ -498,15 +514,14 @@ fn slab_core<S: Simd>(
     inv: [S::F; 3],
     tmin: S::F,
     robust: u32,
-    node: &Node,
+    min: [f32; 3],
+    max: [f32; 3],
     tcull: S::F,
     grow: Option<S::F>,
     kz: Option<(S::M, S::M)>,
 ) -> (S::M, S::F) {
-    let (mut lo, mut hi) = (
-        [s.splat(node.min[0]), s.splat(node.min[1]), s.splat(node.min[2])],
-        [s.splat(node.max[0]), s.splat(node.max[1]), s.splat(node.max[2])],
-    );
+    let (mut lo, mut hi) =
+        ([s.splat(min[0]), s.splat(min[1]), s.splat(min[2])], [s.splat(max[0]), s.splat(max[1]), s.splat(max[2])]);
     if let Some(gr) = grow {
         lo = [lo[0] - gr, lo[1] - gr, lo[2] - gr];
         hi = [hi[0] + gr, hi[1] + gr, hi[2] + gr];

@@ -35,7 +35,7 @@ impl RayKind {
 pub enum Mode {
     /// One ray at a time: the reference.
     Single,
-    /// 2x2 packets in one SIMD register (Wald et al. 2001).
+    /// Packets of one SIMD register, 4x2 rays with AVX2, 2x2 with SSE (Wald et al. 2001).
     Packet4,
     /// Large packets with first/last active ray and a frustum early-miss
     /// test (Overbeck et al. 2008), SIMD over groups of 4/8/16 rays.

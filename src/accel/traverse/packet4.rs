@@ -1,27 +1,31 @@
 //! Packet traversal (Wald, Slusallek, Benthin, Wagner 2001, "Interactive
-//! Rendering with Coherent Ray Tracing"; lecture 4, slides 13-17): the rays
-//! of one SIMD register traverse together. At each node all lanes are
-//! tested at once; the packet descends if any active lane enters the box,
-//! with the active mask narrowed to the lanes that do; at a leaf the
-//! triangles are tested against the active lanes.
+//! Rendering with Coherent Ray Tracing"; lecture 4, slides 13-17) over the
+//! 8-wide BVHs: the rays of one SIMD register traverse together. At each
+//! node every child box is tested against all lanes in one SIMD operation;
+//! the packet enters a child if any active lane does, with the lanes that
+//! do, nearest child first; at a leaf the triangles are tested against the
+//! active lanes. A node that at most [`switch`] lanes reach is finished by
+//! each of them alone with the single-ray kernel (Benthin, Wald, Woop,
+//! Ernst, Mark 2012, "Combining Single and Packet-Ray Tracing for Arbitrary
+//! Ray Distributions"; Embree's hybrid traversal).
 //!
-//! Packets are 2x2 pixels (4 lanes, SSE4.1) for screen tiles, else 4
-//! consecutive rays. With a wider [`TraceHint::simd`] level the packets are
-//! that wide (AVX2: 4x2 = 8 rays, AVX-512: 4x4 = 16). Per lane the work is
+//! Packets are 4x2 pixels (8 lanes, AVX2) for screen tiles, 2x2 where the
+//! CPU has only SSE4.1, else 8 (4) consecutive rays; [`TraceHint::simd`]
+//! chooses another width (AVX-512: 4x4 = 16). Per lane the work is
 //! exactly `single`'s: a lane visits a node only when its own slab test
 //! enters it, with its own cull distance, so results are identical.
 //! Occlusion: lanes retire on their first hit, the packet when all have.
 
-#![allow(clippy::too_many_arguments)]
-
 use std::cell::RefCell;
 
-use super::super::build::MAX_DEPTH;
-use super::lanes::{leaf_any, leaf_closest, slab_group, Hits, Soa, MAX_LANES};
+use super::lanes::{leaf_any, leaf_closest, slab_group_box, Hits, Soa};
 use super::order::Order;
+use super::single::{blas_below, finish_tlas};
+use super::walk8::{walk_packet, PacketVisit};
 use super::TraceHint;
+use crate::accel::wide::ChildRef;
 use crate::accel::{Accel, Hit, Ray, RayCost};
-use crate::simd::{dispatch, Float, Kernel, Level, Mask, Simd};
+use crate::simd::{dispatch, Kernel, Level, Simd};
 
 #[derive(Default)]
 struct Scratch {
@@ -39,12 +43,13 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
-/// The instruction set (and so the packet width) `hint` asks for: 4 lanes
-/// unless a level is given explicitly.
+/// The instruction set (and so the packet width) `hint` asks for: up to 8
+/// lanes unless a level is given explicitly (the 8-wide nodes' child tests
+/// pay for 4x2 packets: on Sponza 8 lanes were 1.3-1.8x faster than 4).
 fn level(hint: &TraceHint) -> Level {
     match hint.simd {
         Some(l) => l,
-        None => Level::at_most(4),
+        None => Level::at_most(8),
     }
 }
 
@@ -124,6 +129,8 @@ impl Kernel for Batch<'_> {
         sc.one.resize(sc.alive.len(), 0);
         let mut p = Packets {
             accel,
+            rays,
+            lanes: &sc.padded,
             world: &sc.world,
             object: &mut sc.object,
             hits: &mut sc.hits,
@@ -131,20 +138,35 @@ impl Kernel for Batch<'_> {
             one: &mut sc.one,
         };
         for g in 0..sc.world.groups() {
-            if p.alive[g] == 0 {
+            let act = p.alive[g];
+            if act == 0 {
                 continue;
             }
-            if occlusion {
-                p.occluded(s, g);
-            } else {
-                p.closest(s, g);
+            match accel.lone_instance {
+                Some(inst) => {
+                    let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
+                    let mut level = BlasLevel { p: &mut p, g, inst, object: false, any: occlusion };
+                    walk_packet(s, &blas.wide, act, switch(l), &mut level);
+                }
+                None => walk_packet(s, &accel.tlas.wide, act, switch(l), &mut TlasLevel { p: &mut p, g, any: occlusion }),
             }
         }
     }
 }
 
+/// The most lanes at a node that finish it one by one as single rays
+/// rather than as a packet: a quarter of the packet (measured on Sponza,
+/// 8 lanes: 0, 1, 2, 3, 4 and 6 lanes; 2 was best or within noise of it
+/// on every ray kind, see BENCHMARKS.md).
+const fn switch(lanes: usize) -> u32 {
+    lanes as u32 / 4
+}
+
 struct Packets<'a> {
     accel: &'a Accel,
+    rays: &'a [Ray],
+    /// The ray of each lane (u32::MAX: padding).
+    lanes: &'a [u32],
     world: &'a Soa,
     object: &'a mut Soa,
     hits: &'a mut Hits,
@@ -153,33 +175,7 @@ struct Packets<'a> {
     one: &'a mut Vec<u32>,
 }
 
-/// Per-lane entry distances of a pushed node (NaN: the lane did not enter).
-type Entry = [f32; MAX_LANES];
-
 impl Packets<'_> {
-    /// The lanes of group `g` among `mask` entering `node`, with their entry
-    /// distances (NaN elsewhere). `tlas`: world boxes grown per lane.
-    #[inline(always)]
-    fn test<S: Simd>(&self, s: S, r: &Soa, g: usize, node: &crate::accel::Node, mask: u32, tlas: bool) -> (u32, S::F) {
-        let b = g * S::LANES;
-        let grow = if tlas { Some(s.load(&self.world.grow[b..])) } else { None };
-        let tcull = s.load(&self.hits.tcull[b..]) + s.load(&self.world.slack[b..]);
-        let (m, tn) = slab_group(s, r, g, node, &r.tmin_box, tcull, grow, !tlas);
-        let bits = m.bits() & mask;
-        // NaN, not +inf, for lanes that did not enter: `still` must never
-        // pass them (a lane with no hit yet has a cull distance of +inf).
-        (bits, S::F::select(s.mask(bits), tn, s.splat(f32::NAN)))
-    }
-
-    /// The lanes of `entry` whose entry distance is within their current
-    /// cull distance (`single`'s check when it pops a node).
-    #[inline(always)]
-    fn still<S: Simd>(&self, s: S, g: usize, entry: S::F) -> u32 {
-        let b = g * S::LANES;
-        let tcull = s.load(&self.hits.tcull[b..]) + s.load(&self.world.slack[b..]);
-        entry.le(tcull).bits() & self.alive[g]
-    }
-
     /// Fills group `g` of the object-space packet for instance `inst` with
     /// lanes `act`; false (use the world packet) for an identity instance.
     #[inline(always)]
@@ -194,244 +190,168 @@ impl Packets<'_> {
         true
     }
 
+    /// The current cull distances of group `g`'s lanes.
     #[inline(always)]
-    fn closest<S: Simd>(&mut self, s: S, g: usize) {
-        let accel = self.accel;
-        if let Some(inst) = accel.lone_instance {
-            self.blas_closest(s, inst, g, self.alive[g], false);
-            return;
-        }
-        let nodes = &accel.tlas.nodes;
-        if nodes.is_empty() {
-            return;
-        }
-        let world = self.world;
-        let mut stack: [(u32, Entry); MAX_DEPTH + 1] = [(0, [0.0; MAX_LANES]); MAX_DEPTH + 1];
-        let mut sp = 0;
-        let (m, mut entry) = self.test(s, world, g, &nodes[0], self.alive[g], true);
-        if m == 0 {
-            return;
-        }
-        let mut node = 0u32;
-        loop {
-            let act = self.still(s, g, entry);
-            if act != 0 {
-                let n = &nodes[node as usize];
-                self.hits.count_nodes(g, S::LANES, act);
-                if n.is_leaf() {
-                    let first = n.left_first as usize;
-                    for &inst in &accel.tlas.instance_ids[first..first + n.count as usize] {
-                        let obj = self.space(s, inst, g, act);
-                        self.blas_closest(s, inst, g, act, obj);
-                    }
-                } else {
-                    let (l, r) = (n.left_first, n.left_first + 1);
-                    let (ml, tl) = self.test(s, world, g, &nodes[l as usize], act, true);
-                    let (mr, tr) = self.test(s, world, g, &nodes[r as usize], act, true);
-                    if let Some((near, tn, far, tf)) = order(s, l, ml, tl, r, mr, tr) {
-                        if let Some(tf) = tf {
-                            tf.store(&mut stack[sp].1);
-                            stack[sp].0 = far;
-                            sp += 1;
-                        }
-                        node = near;
-                        entry = tn;
-                        continue;
-                    }
-                }
-            }
-            if sp == 0 {
-                return;
-            }
-            sp -= 1;
-            node = stack[sp].0;
-            entry = s.load(&stack[sp].1);
-        }
+    fn tcull<S: Simd>(&self, s: S, g: usize) -> S::F {
+        let b = g * S::LANES;
+        s.load(&self.hits.tcull[b..]) + s.load(&self.world.slack[b..])
     }
 
+    /// Lane `i`'s closest hit so far.
     #[inline(always)]
-    fn blas_closest<S: Simd>(&mut self, s: S, inst: u32, g: usize, act: u32, obj: bool) {
-        let accel = self.accel;
-        let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
-        let nodes = &blas.nodes;
-        if nodes.is_empty() {
-            return;
-        }
-        let mut stack: [(u32, Entry); MAX_DEPTH + 1] = [(0, [0.0; MAX_LANES]); MAX_DEPTH + 1];
-        let mut sp = 0;
-        let r: &Soa = if obj { self.object } else { self.world };
-        let (m, mut entry) = self.test(s, r, g, &nodes[0], act, false);
-        if m == 0 {
-            return;
-        }
-        let mut node = 0u32;
-        loop {
-            let a = self.still(s, g, entry) & act;
-            if a != 0 {
-                let n = &nodes[node as usize];
-                self.hits.count_nodes(g, S::LANES, a);
-                if n.is_leaf() {
-                    leaf_closest(s, r, g, a, accel, blas, inst, n.left_first as usize, n.count as usize, self.hits);
-                } else {
-                    let (l, rr) = (n.left_first, n.left_first + 1);
-                    let (ml, tl) = self.test(s, r, g, &nodes[l as usize], a, false);
-                    let (mr, tr) = self.test(s, r, g, &nodes[rr as usize], a, false);
-                    if let Some((near, tn, far, tf)) = order(s, l, ml, tl, rr, mr, tr) {
-                        if let Some(tf) = tf {
-                            tf.store(&mut stack[sp].1);
-                            stack[sp].0 = far;
-                            sp += 1;
-                        }
-                        node = near;
-                        entry = tn;
-                        continue;
-                    }
-                }
-            }
-            if sp == 0 {
-                return;
-            }
-            sp -= 1;
-            node = stack[sp].0;
-            entry = s.load(&stack[sp].1);
-        }
+    fn hit(&self, i: usize) -> Hit {
+        let h = &self.hits;
+        Hit { t: h.t[i], instance: h.inst[i], primitive: h.prim[i], u: h.u[i], v: h.v[i] }
     }
 
+    /// Records what lane `i` (of `S::LANES`-wide groups) found alone.
     #[inline(always)]
-    fn occluded<S: Simd>(&mut self, s: S, g: usize) {
-        let accel = self.accel;
-        if let Some(inst) = accel.lone_instance {
-            self.blas_any(s, inst, g, false);
-            return;
+    fn finished(&mut self, lanes: usize, i: usize, hit: Hit, found: bool, cost: RayCost) {
+        let h = &mut *self.hits;
+        if found {
+            h.occluded[i] = true;
+            self.alive[i / lanes] &= !(1 << (i % lanes));
+        } else if hit.t != h.t[i] || hit.instance != h.inst[i] || hit.primitive != h.prim[i] {
+            (h.t[i], h.inst[i], h.prim[i], h.u[i], h.v[i]) = (hit.t, hit.instance, hit.primitive, hit.u, hit.v);
+            h.tcull[i] = super::pad_up(hit.t);
         }
-        let nodes = &accel.tlas.nodes;
-        if nodes.is_empty() {
-            return;
-        }
-        let world = self.world;
-        let mut stack = [(0u32, 0u32); MAX_DEPTH + 1];
-        let (m, _) = self.test(s, world, g, &nodes[0], self.alive[g], true);
-        if m == 0 {
-            return;
-        }
-        stack[0] = (0, m);
-        let mut sp = 1;
-        while sp > 0 {
-            sp -= 1;
-            let (ni, mask) = stack[sp];
-            let act = mask & self.alive[g];
-            if act == 0 {
-                continue;
-            }
-            let n = &nodes[ni as usize];
-            self.hits.count_nodes(g, S::LANES, act);
-            if n.is_leaf() {
-                let first = n.left_first as usize;
-                for &inst in &accel.tlas.instance_ids[first..first + n.count as usize] {
-                    let a = act & self.alive[g];
-                    if a == 0 {
-                        return;
-                    }
-                    let obj = self.space(s, inst, g, a);
-                    self.blas_any_masked(s, inst, g, a, obj);
-                }
-            } else {
-                let (l, r) = (n.left_first, n.left_first + 1);
-                let (mr, _) = self.test(s, world, g, &nodes[r as usize], act, true);
-                let (ml, _) = self.test(s, world, g, &nodes[l as usize], act, true);
-                if mr != 0 {
-                    stack[sp] = (r, mr);
-                    sp += 1;
-                }
-                if ml != 0 {
-                    stack[sp] = (l, ml);
-                    sp += 1;
-                }
-            }
-        }
-    }
-
-    #[inline(always)]
-    fn blas_any<S: Simd>(&mut self, s: S, inst: u32, g: usize, obj: bool) {
-        let a = self.alive[g];
-        self.blas_any_masked(s, inst, g, a, obj);
-    }
-
-    #[inline(always)]
-    fn blas_any_masked<S: Simd>(&mut self, s: S, inst: u32, g: usize, act: u32, obj: bool) {
-        let accel = self.accel;
-        let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
-        let nodes = &blas.nodes;
-        if nodes.is_empty() {
-            return;
-        }
-        let r: &Soa = if obj { self.object } else { self.world };
-        let mut stack = [(0u32, 0u32); MAX_DEPTH + 1];
-        let (m, _) = self.test(s, r, g, &nodes[0], act, false);
-        if m == 0 {
-            return;
-        }
-        stack[0] = (0, m);
-        let mut sp = 1;
-        while sp > 0 {
-            sp -= 1;
-            let (ni, mask) = stack[sp];
-            let a = mask & self.alive[g];
-            if a == 0 {
-                continue;
-            }
-            let n = &nodes[ni as usize];
-            self.hits.count_nodes(g, S::LANES, a);
-            if n.is_leaf() {
-                let found = leaf_any(s, r, g, a, accel, blas, n.left_first as usize, n.count as usize, self.hits);
-                if found != 0 {
-                    self.alive[g] &= !found;
-                    if self.alive[g] == 0 {
-                        return;
-                    }
-                }
-            } else {
-                let (l, rr) = (n.left_first, n.left_first + 1);
-                let (mr, _) = self.test(s, r, g, &nodes[rr as usize], a, false);
-                let (ml, _) = self.test(s, r, g, &nodes[l as usize], a, false);
-                if mr != 0 {
-                    stack[sp] = (rr, mr);
-                    sp += 1;
-                }
-                if ml != 0 {
-                    stack[sp] = (l, ml);
-                    sp += 1;
-                }
-            }
+        if h.track {
+            h.nodes[i] += cost.nodes;
+            h.tris[i] += cost.triangles;
         }
     }
 }
 
-/// (near child, its entries, far child, its entries when it is entered).
-type Visit<S> = (u32, <S as Simd>::F, u32, Option<<S as Simd>::F>);
+/// The TLAS level of group `g`'s walk: leaves are instances.
+struct TlasLevel<'p, 'a> {
+    p: &'p mut Packets<'a>,
+    g: usize,
+    any: bool,
+}
 
-/// Which child to visit first: the one the first lane entering both enters
-/// sooner. Returns (near, its entries, far, its entries if it is entered).
-#[inline(always)]
-fn order<S: Simd>(s: S, l: u32, ml: u32, tl: S::F, r: u32, mr: u32, tr: S::F) -> Option<Visit<S>> {
-    let _ = s;
-    match (ml != 0, mr != 0) {
-        (true, true) => {
-            let both = ml & mr;
-            let right_first = if both != 0 {
-                let k = both.trailing_zeros() as usize;
-                tr.to_array()[k] < tl.to_array()[k]
-            } else {
-                ml.trailing_zeros() > mr.trailing_zeros()
-            };
-            if right_first {
-                Some((r, tr, l, Some(tl)))
-            } else {
-                Some((l, tl, r, Some(tr)))
+impl<S: Simd> PacketVisit<S> for TlasLevel<'_, '_> {
+    const ORDERED: bool = true;
+
+    #[inline(always)]
+    fn tcull(&self, s: S) -> S::F {
+        self.p.tcull(s, self.g)
+    }
+
+    #[inline(always)]
+    fn alive(&self) -> u32 {
+        self.p.alive[self.g]
+    }
+
+    #[inline(always)]
+    fn test(&self, s: S, lo: [f32; 3], hi: [f32; 3], tcull: S::F) -> (S::M, S::F) {
+        let w = self.p.world;
+        let grow = s.load(&w.grow[self.g * S::LANES..]);
+        slab_group_box(s, w, self.g, lo, hi, &w.tmin_box, tcull, Some(grow), false)
+    }
+
+    #[inline(always)]
+    fn count_node(&mut self, act: u32) {
+        self.p.hits.count_nodes(self.g, S::LANES, act);
+    }
+
+    #[inline(always)]
+    fn leaf(&mut self, s: S, first: u32, count: u32, act: u32) -> bool {
+        let accel = self.p.accel;
+        for &inst in &accel.tlas.instance_ids[first as usize..(first + count) as usize] {
+            let a = act & self.p.alive[self.g];
+            if a == 0 {
+                break;
             }
+            let object = self.p.space(s, inst, self.g, a);
+            let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
+            let mut level = BlasLevel { p: &mut *self.p, g: self.g, inst, object, any: self.any };
+            walk_packet(s, &blas.wide, a, switch(S::LANES), &mut level);
         }
-        (true, false) => Some((l, tl, r, None)),
-        (false, true) => Some((r, tr, l, None)),
-        (false, false) => None,
+        self.p.alive[self.g] == 0
+    }
+
+    #[inline(always)]
+    fn single(&mut self, s: S, node: ChildRef, lane: usize) -> bool {
+        let i = self.g * S::LANES + lane;
+        let ray = &self.p.rays[self.p.lanes[i] as usize];
+        let mut hit = self.p.hit(i);
+        let mut cost = RayCost::default();
+        let found = finish_tlas(s, self.p.accel, ray, node, &mut hit, self.any, &mut cost);
+        self.p.finished(S::LANES, i, hit, found, cost);
+        self.p.alive[self.g] == 0
+    }
+}
+
+/// The BLAS level of group `g`'s walk through instance `inst`, with the
+/// object-space packet (`object`) or the world one.
+struct BlasLevel<'p, 'a> {
+    p: &'p mut Packets<'a>,
+    g: usize,
+    inst: u32,
+    object: bool,
+    any: bool,
+}
+
+impl BlasLevel<'_, '_> {
+    #[inline(always)]
+    fn rays(&self) -> &Soa {
+        if self.object {
+            self.p.object
+        } else {
+            self.p.world
+        }
+    }
+}
+
+impl<S: Simd> PacketVisit<S> for BlasLevel<'_, '_> {
+    const ORDERED: bool = true;
+
+    #[inline(always)]
+    fn tcull(&self, s: S) -> S::F {
+        self.p.tcull(s, self.g)
+    }
+
+    #[inline(always)]
+    fn alive(&self) -> u32 {
+        self.p.alive[self.g]
+    }
+
+    #[inline(always)]
+    fn test(&self, s: S, lo: [f32; 3], hi: [f32; 3], tcull: S::F) -> (S::M, S::F) {
+        let r = self.rays();
+        slab_group_box(s, r, self.g, lo, hi, &r.tmin_box, tcull, None, true)
+    }
+
+    #[inline(always)]
+    fn count_node(&mut self, act: u32) {
+        self.p.hits.count_nodes(self.g, S::LANES, act);
+    }
+
+    #[inline(always)]
+    fn leaf(&mut self, s: S, first: u32, count: u32, act: u32) -> bool {
+        let (g, inst, accel) = (self.g, self.inst, self.p.accel);
+        let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
+        let (first, count) = (first as usize, count as usize);
+        let r: &Soa = if self.object { self.p.object } else { self.p.world };
+        if self.any {
+            let found = leaf_any(s, r, g, act, accel, blas, first, count, self.p.hits);
+            self.p.alive[g] &= !found;
+            self.p.alive[g] == 0
+        } else {
+            leaf_closest(s, r, g, act, accel, blas, inst, first, count, self.p.hits);
+            false
+        }
+    }
+
+    #[inline(always)]
+    fn single(&mut self, s: S, node: ChildRef, lane: usize) -> bool {
+        let i = self.g * S::LANES + lane;
+        let r = self.rays();
+        let (pre, slack) = (r.pre(i), r.slack[i]);
+        let mut hit = self.p.hit(i);
+        let mut cost = RayCost::default();
+        let found = blas_below(s, self.p.accel, self.inst, &pre, slack, node, &mut hit, self.any, &mut cost);
+        self.p.finished(S::LANES, i, hit, found, cost);
+        self.p.alive[self.g] == 0
     }
 }

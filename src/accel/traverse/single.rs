@@ -4,9 +4,10 @@
 //! It is the reference every other mode is tested against.
 
 use super::tri8::{intersect_lanes, TriRay};
-use super::walk8::{walk, BoxRay, BoxTest, Visit};
+use super::walk8::{walk_below, BoxRay, BoxTest, Visit};
 use super::{alpha_passes, pad_up};
 use crate::accel::triangle::RayPre;
+use crate::accel::wide::ChildRef;
 use crate::accel::{Accel, Blas, Hit, Ray, RayCost};
 use crate::simd::{dispatch, Float, Kernel, Level, Mask, Simd};
 
@@ -156,25 +157,34 @@ struct Instances<'a, S: Simd> {
 impl<S: Simd> Instances<'_, S> {
     #[inline(always)]
     fn run(&mut self, cost: &mut RayCost) {
+        if let Some(inst) = self.accel.lone_instance {
+            self.slack = self.accel.cull_allowance(self.ray).1;
+            self.instance(inst, cost);
+            return;
+        }
+        if let Some((root, _)) = self.accel.tlas.wide.root {
+            self.walk_below(root, cost);
+        }
+    }
+
+    /// Walks the TLAS below `start`.
+    #[inline(always)]
+    fn walk_below(&mut self, start: ChildRef, cost: &mut RayCost) {
         // TLAS boxes are world space, instances are hit in object space
         // through a rounded transform: grow the boxes by what that rounding
         // can move the ray, and cull only beyond the t error of any
         // triangle behind them, or a winning hit could be culled.
         let (grow, slack) = self.accel.cull_allowance(self.ray);
         self.slack = slack;
-        if let Some(inst) = self.accel.lone_instance {
-            self.instance(inst, cost);
-            return;
-        }
         // The same slack below tmin: a triangle whose true hit lies just
         // before tmin may still come out inside [tmin, tmax] (found by
         // fuzz/traverse).
         let boxes = BoxRay::new(self.s, &self.pre, self.pre.tmin - slack, grow);
         let (s, tlas) = (self.s, &self.accel.tlas.wide);
         if self.any {
-            walk(s, tlas, &boxes, BoxTest::Entry, &mut Unordered(self), cost);
+            walk_below(s, tlas, start, &boxes, BoxTest::Entry, &mut Unordered(self), cost);
         } else {
-            walk(s, tlas, &boxes, BoxTest::Entry, self, cost);
+            walk_below(s, tlas, start, &boxes, BoxTest::Entry, self, cost);
         }
     }
 
@@ -183,28 +193,58 @@ impl<S: Simd> Instances<'_, S> {
     fn instance(&mut self, inst: u32, cost: &mut RayCost) -> bool {
         let a = &self.accel.instances[inst as usize];
         let pre = if a.identity { self.pre } else { RayPre::new(&a.to_object(self.ray)) };
-        let blas = &self.accel.blases[a.blas as usize];
-        let boxes = BoxRay::new(self.s, &pre, pre.tmin - self.slack, 0.0);
-        let mut tris = Triangles {
-            s: self.s,
-            accel: self.accel,
-            blas,
-            tri: TriRay::new(self.s, &pre),
-            tmax: pre.tmax,
-            slack: self.slack,
-            inst,
-            hit: &mut self.hit,
-            any: self.any,
-            found: false,
-        };
-        if self.any {
-            walk(self.s, &blas.wide, &boxes, BoxTest::Depth, &mut Unordered(&mut tris), cost);
-        } else {
-            walk(self.s, &blas.wide, &boxes, BoxTest::Depth, &mut tris, cost);
-        }
-        self.found = tris.found;
+        let Some((root, _)) = self.accel.blases[a.blas as usize].wide.root else { return false };
+        self.found = blas_below(self.s, self.accel, inst, &pre, self.slack, root, &mut self.hit, self.any, cost);
         self.found
     }
+}
+
+/// Walks the BLAS of instance `inst` below `start` with the object-space
+/// ray `pre` and cull slack `slack`, updating `hit` (closest) or returning
+/// true at the first hit (`any`). Packet lanes finishing alone call it too
+/// (Embree's hybrid traversal).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) fn blas_below<S: Simd>(
+    s: S,
+    accel: &Accel,
+    inst: u32,
+    pre: &RayPre,
+    slack: f32,
+    start: ChildRef,
+    hit: &mut Hit,
+    any: bool,
+    cost: &mut RayCost,
+) -> bool {
+    let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
+    let boxes = BoxRay::new(s, pre, pre.tmin - slack, 0.0);
+    let mut tris =
+        Triangles { s, accel, blas, tri: TriRay::new(s, pre), tmax: pre.tmax, slack, inst, hit, any, found: false };
+    if any {
+        walk_below(s, &blas.wide, start, &boxes, BoxTest::Depth, &mut Unordered(&mut tris), cost);
+    } else {
+        walk_below(s, &blas.wide, start, &boxes, BoxTest::Depth, &mut tris, cost);
+    }
+    tris.found
+}
+
+/// A packet lane finishing alone below TLAS node `start` (Embree's hybrid
+/// traversal): `hit` is the lane's closest hit so far, updated; true when an
+/// any-hit query (`any`) found a hit.
+#[inline(always)]
+pub(super) fn finish_tlas<S: Simd>(
+    s: S,
+    accel: &Accel,
+    ray: &Ray,
+    start: ChildRef,
+    hit: &mut Hit,
+    any: bool,
+    cost: &mut RayCost,
+) -> bool {
+    let mut tlas = Instances { s, accel, ray, pre: RayPre::new(ray), slack: 0.0, hit: *hit, any, found: false };
+    tlas.walk_below(start, cost);
+    *hit = tlas.hit;
+    tlas.found
 }
 
 impl<S: Simd> Visit for Instances<'_, S> {

@@ -9,6 +9,7 @@
 
 use std::mem::MaybeUninit;
 
+use super::lanes::MAX_LANES;
 use super::SLAB_PAD;
 use crate::accel::build::MAX_DEPTH;
 use crate::accel::triangle::RayPre;
@@ -149,25 +150,25 @@ const STACK: usize = (WIDTH - 1) * MAX_DEPTH + 1;
 
 /// A fixed-size stack of (child, distance) that is never initialised as a
 /// whole: a walk usually uses a few entries of its thousands of bytes.
-struct Stack {
-    items: [MaybeUninit<(ChildRef, f32)>; STACK],
+struct Stack<T: Copy> {
+    items: [MaybeUninit<(ChildRef, T)>; STACK],
     len: usize,
 }
 
-impl Stack {
+impl<T: Copy> Stack<T> {
     #[inline(always)]
-    fn new() -> Stack {
+    fn new() -> Stack<T> {
         Stack { items: [const { MaybeUninit::uninit() }; STACK], len: 0 }
     }
 
     #[inline(always)]
-    fn push(&mut self, item: (ChildRef, f32)) {
+    fn push(&mut self, item: (ChildRef, T)) {
         self.items[self.len] = MaybeUninit::new(item);
         self.len += 1;
     }
 
     #[inline(always)]
-    fn pop(&mut self) -> Option<(ChildRef, f32)> {
+    fn pop(&mut self) -> Option<(ChildRef, T)> {
         self.len = self.len.checked_sub(1)?;
         // SAFETY: entries below `len` were written by `push` and are `Copy`.
         Some(unsafe { self.items[self.len].assume_init() })
@@ -178,9 +179,24 @@ impl Stack {
 /// `visit.leaf` for every leaf entered within `visit.tcull()`.
 #[inline(always)]
 pub fn walk<S: Simd, V: Visit>(s: S, bvh: &Bvh8, ray: &BoxRay<S>, test: BoxTest, visit: &mut V, cost: &mut RayCost) {
-    let Some((root, _)) = bvh.root else { return };
+    if let Some((root, _)) = bvh.root {
+        walk_below(s, bvh, root, ray, test, visit, cost);
+    }
+}
+
+/// [`walk`] of the subtree below `start` (a packet's lane finishing alone).
+#[inline(always)]
+pub fn walk_below<S: Simd, V: Visit>(
+    s: S,
+    bvh: &Bvh8,
+    start: ChildRef,
+    ray: &BoxRay<S>,
+    test: BoxTest,
+    visit: &mut V,
+    cost: &mut RayCost,
+) {
     let mut stack = Stack::new();
-    let mut cur = (root, f32::NEG_INFINITY);
+    let mut cur = (start, f32::NEG_INFINITY);
     loop {
         let (child, d) = cur;
         if d <= visit.tcull() {
@@ -240,4 +256,111 @@ pub fn walk<S: Simd, V: Visit>(s: S, bvh: &Bvh8, ray: &BoxRay<S>, test: BoxTest,
             None => return,
         }
     }
+}
+
+/// What a packet walk ([`walk_packet`]) does: the per-lane box test, the
+/// leaves, and a lane that finishes alone.
+pub trait PacketVisit<S: Simd> {
+    /// Children are visited nearest first (closest-hit queries).
+    const ORDERED: bool;
+    /// The lanes' current cull distances.
+    fn tcull(&self, s: S) -> S::F;
+    /// Lanes still taking part (any-hit queries retire lanes).
+    fn alive(&self) -> u32;
+    /// The lanes entering the box `lo`..`hi` within `tcull`, and their
+    /// ordering distances (the same operations as `BoxRay`'s test).
+    fn test(&self, s: S, lo: [f32; 3], hi: [f32; 3], tcull: S::F) -> (S::M, S::F);
+    /// Counts a node visited by the lanes `act`.
+    fn count_node(&mut self, act: u32);
+    /// Handles the primitives `first..first + count` for lanes `act`; true ends the walk.
+    fn leaf(&mut self, s: S, first: u32, count: u32, act: u32) -> bool;
+    /// Lane `lane` walks the subtree below `node` alone, as a single ray
+    /// (Embree's hybrid traversal); true ends the walk.
+    fn single(&mut self, s: S, node: ChildRef, lane: usize) -> bool;
+}
+
+/// Entry distances of a pushed child per lane (NaN: the lane did not enter).
+type Entries = [f32; MAX_LANES];
+
+/// Walks `bvh` with the packet lanes `act`: every child box is tested
+/// against all lanes in one SIMD operation, a child is entered when any
+/// lane enters it, with the lanes that do; children are taken nearest first
+/// (by their nearest lane) when `V::ORDERED`. A node reached by at most
+/// `switch` lanes is finished by each of them alone (`PacketVisit::single`).
+/// A lane visits a node only when its own box test enters it within its own
+/// cull distance, so the hits are those of the single-ray walk.
+#[inline(always)]
+pub fn walk_packet<S: Simd, V: PacketVisit<S>>(s: S, bvh: &Bvh8, act: u32, switch: u32, visit: &mut V) {
+    let Some((root, _)) = bvh.root else { return };
+    let nan = s.splat(f32::NAN);
+    let mut stack: Stack<Entries> = Stack::new();
+    let (mut cur, mut entry) = (root, S::F::select(s.mask(act), s.splat(f32::NEG_INFINITY), nan));
+    loop {
+        // NaN entries never pass: lanes that did not enter stay out.
+        let a = entry.le(visit.tcull(s)).bits() & visit.alive();
+        if a != 0 {
+            if a.count_ones() <= switch {
+                let mut bits = a;
+                while bits != 0 {
+                    let lane = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    if visit.single(s, cur, lane) {
+                        return;
+                    }
+                }
+            } else if cur.is_leaf() {
+                let (first, count) = cur.range();
+                if visit.leaf(s, first, count, a) {
+                    return;
+                }
+            } else {
+                visit.count_node(a);
+                let n = &bvh.nodes[cur.index()];
+                let tc = visit.tcull(s);
+                // Entered children sorted far to near by their nearest lane.
+                let mut list = [(0.0f32, ChildRef::EMPTY, nan); WIDTH];
+                let mut m = 0;
+                let mut occupied = n.occupied;
+                while occupied != 0 {
+                    let k = occupied.trailing_zeros() as usize;
+                    occupied &= occupied - 1;
+                    let b = &n.bounds;
+                    let (lo, hi) = ([b[0][k], b[2][k], b[4][k]], [b[1][k], b[3][k], b[5][k]]);
+                    let (hit, d) = visit.test(s, lo, hi, tc);
+                    let bits = hit.bits() & a;
+                    if bits == 0 {
+                        continue;
+                    }
+                    let e = S::F::select(s.mask(bits), d, nan);
+                    let key = if V::ORDERED { nearest::<S>(e) } else { 0.0 };
+                    let mut i = m;
+                    while V::ORDERED && i > 0 && list[i - 1].0 < key {
+                        list[i] = list[i - 1];
+                        i -= 1;
+                    }
+                    list[i] = (key, n.children[k], e);
+                    m += 1;
+                }
+                if m > 0 {
+                    for &(_, c, e) in &list[..m - 1] {
+                        let mut item = [f32::NAN; MAX_LANES];
+                        e.store(&mut item);
+                        stack.push((c, item));
+                    }
+                    (cur, entry) = (list[m - 1].1, list[m - 1].2);
+                    continue;
+                }
+            }
+        }
+        match stack.pop() {
+            Some((c, e)) => (cur, entry) = (c, s.load(&e)),
+            None => return,
+        }
+    }
+}
+
+/// The smallest non-NaN lane of `e`.
+#[inline(always)]
+fn nearest<S: Simd>(e: S::F) -> f32 {
+    e.to_array()[..S::LANES].iter().fold(f32::INFINITY, |a, &x| if x < a { x } else { a })
 }
