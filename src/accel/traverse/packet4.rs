@@ -148,7 +148,9 @@ impl Kernel for Batch<'_> {
                     let mut level = BlasLevel { p: &mut p, g, inst, object: false, any: occlusion };
                     walk_packet(s, &blas.wide, act, switch(l), &mut level);
                 }
-                None => walk_packet(s, &accel.tlas.wide, act, switch(l), &mut TlasLevel { p: &mut p, g, any: occlusion }),
+                None => {
+                    walk_packet(s, &accel.tlas.wide, act, switch(l), &mut TlasLevel { p: &mut p, g, any: occlusion })
+                }
             }
         }
     }
