@@ -342,7 +342,10 @@ impl App {
         let want = self.view_key(now);
         let mut settings = f.key.settings.clone();
         (settings.width, settings.height) = (want.settings.width, want.settings.height);
-        let late = now.duration_since(f.started).as_secs_f32() * 1e3 > 2.0 * self.controls.view.target_frame_ms;
+        let v = &self.controls.view;
+        let min_width = render_size(self.window_size(), v.min_scale.min(v.resolution_scale))[0];
+        let age_ms = now.duration_since(f.started).as_secs_f32() * 1e3;
+        let late = late_frame_gives_way(age_ms, v.target_frame_ms, f.key.settings.width, min_width);
         let stale = f.key.world_id != want.world_id
             || settings != want.settings
             || (f.key.camera != want.camera && (!f.moving || late));
@@ -1056,6 +1059,15 @@ pub fn apply_lights(base: &[Light], config: &LightConfig) -> Vec<Light> {
 }
 
 /// The render size for a window of `window` physical pixels at `scale`.
+/// Whether a moving frame traced at `width` for `age_ms` so far is given
+/// up for the newer view: when it is late (twice the target) and a smaller
+/// scale is left to restart at. At the minimum scale it is finished, so a
+/// view that keeps changing still shows frames on a machine too slow for
+/// the target (else every frame would be cancelled and none presented).
+fn late_frame_gives_way(age_ms: f32, target_ms: f32, width: u32, min_width: u32) -> bool {
+    age_ms > 2.0 * target_ms && width > min_width
+}
+
 pub fn render_size(window: [u32; 2], scale: f32) -> [u32; 2] {
     let s = if scale.is_finite() { scale.clamp(0.01, 1.0) } else { 1.0 };
     window.map(|w| ((w.max(1) as f32 * s).round() as u32).clamp(1, w.max(1)))
@@ -1096,6 +1108,14 @@ mod tests {
         assert_eq!(dim.len(), 1);
         assert_eq!(dim[0].name, "sun");
         assert_eq!(dim[0].intensity, Vec3::ONE);
+    }
+
+    #[test]
+    fn a_late_moving_frame_gives_way_only_to_a_cheaper_one() {
+        let min = render_size([1280, 720], 0.125)[0];
+        assert!(!late_frame_gives_way(60.0, 33.0, 640, min), "not late yet");
+        assert!(late_frame_gives_way(70.0, 33.0, 640, min), "late, and a smaller scale is left");
+        assert!(!late_frame_gives_way(500.0, 33.0, min, min), "at the minimum scale it is finished");
     }
 
     #[test]
