@@ -196,11 +196,19 @@ fn the_report_of_a_tiny_scene_has_every_field_and_a_front() {
     })
     .unwrap();
     assert_eq!(stages, ["reference image", "images", "timing", "geometry"]);
+    // The sweep, then the combinations its front suggested (named "a + b").
+    let swept = error::configs(&RenderSettings::default(), 1.0);
+    assert!(report.configs.len() >= swept.len());
+    for c in &report.configs[swept.len()..] {
+        assert_eq!(c.knob, "front combination");
+        let (a, b) = c.name.split_once(" + ").unwrap();
+        assert!(swept.iter().any(|s| s.name == a) && swept.iter().any(|s| s.name == b), "{}", c.name);
+    }
     assert!(!report.front.is_empty());
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
     let configs = json["configs"].as_array().unwrap();
-    assert_eq!(configs.len(), error::configs(&RenderSettings::default(), 1.0).len());
+    assert_eq!(configs.len(), report.configs.len());
     for c in configs {
         for key in [
             "name",

@@ -287,54 +287,15 @@ pub fn sweep(
     let (reference_frame, reference_ms) = reference_image(world, &reference, camera, &base, opts, progress);
     reference_frame.save_png(&dir.join("reference.png"), 1.0).context("cannot write reference.png")?;
 
-    // One untimed pass per configuration gives its image, then `passes`
-    // timed rounds over all configurations, the starting one rotating.
-    let n = configs.len();
-    let mut images = Vec::with_capacity(n);
-    for (i, c) in configs.iter().enumerate() {
-        images.push(render_config(world, camera, c, opts).0);
-        progress("images", i as u64 + 1, n as u64);
-    }
-    let mut times = vec![Vec::new(); n];
-    let total = (opts.passes.max(1) * n) as u64;
-    for p in 0..opts.passes.max(1) {
-        for k in 0..n {
-            let i = (k + p) % n;
-            let (_, stats) = render_config(world, camera, &configs[i], opts);
-            let b = stats.breakdown();
-            times[i].push((b.frame_ms, b.trace_ms));
-            progress("timing", (p * n + k) as u64 + 1, total);
-        }
-    }
-
-    let mut results = Vec::with_capacity(n);
-    for (i, c) in configs.iter().enumerate() {
-        let (err, map) = image::compare(&reference_frame, &images[i]);
-        let file = format!("maps/{}.png", slug(&c.name));
-        image::save_map(&map, opts.width, opts.height, &dir.join(&file))
-            .with_context(|| format!("cannot write {file}"))?;
-        let geometry = config_geometry(world, &reference, camera, c, opts);
-        progress("geometry", i as u64 + 1, n as u64);
-        let mut frame: Vec<f64> = times[i].iter().map(|t| t.0).collect();
-        let mut trace: Vec<f64> = times[i].iter().map(|t| t.1).collect();
-        results.push(ConfigResult {
-            name: c.name.clone(),
-            knob: c.knob.clone(),
-            settings: scaled(c, opts),
-            samples: c.samples,
-            scale: c.scale,
-            frame_ms: median(&mut frame),
-            trace_ms: median(&mut trace),
-            flip_mean: err.flip_mean,
-            flip_p95: err.flip_p95,
-            flip_p99: err.flip_p99,
-            psnr: err.psnr,
-            geometric_failures: geometry.iter().map(|g| g.failures).sum(),
-            geometry,
-            same_image_as_default: images[i] == images[0],
-            pareto: false,
-            error_map: file,
-        });
+    let mut run = Run { world, camera, reference: &reference, reference_frame: &reference_frame, opts, dir };
+    let (mut results, images) = run.measure(&configs, None, progress)?;
+    // Combinations the front suggests: its time savers with its error
+    // reducers, measured the same way (their passes interleave among
+    // themselves).
+    let suggested = suggest(&configs, &results);
+    if !suggested.is_empty() {
+        let (more, _) = run.measure(&suggested, Some(&images[0]), progress)?;
+        results.extend(more);
     }
     let points: Vec<(String, f64, f64)> = results.iter().map(|r| (r.name.clone(), r.frame_ms, r.flip_mean)).collect();
     let front = pareto_front(&points);
@@ -394,6 +355,135 @@ pub fn load_report(dir: &Path) -> Result<ErrorReport> {
     serde_json::from_str(&text).with_context(|| format!("{} is not a raypack bench --error report", path.display()))
 }
 
+/// What `sweep` measures every configuration against.
+struct Run<'a> {
+    world: &'a mut World,
+    camera: &'a Camera,
+    reference: &'a Reference<'a>,
+    reference_frame: &'a Frame,
+    opts: &'a ErrorOptions,
+    dir: &'a Path,
+}
+
+impl Run<'_> {
+    /// Images, times, image and geometric error of `configs`: one untimed
+    /// pass per configuration gives its image, then `passes` timed rounds
+    /// over all of them, the starting one rotating. `default_image`: the
+    /// default configuration's (None: `configs[0]` is the default).
+    fn measure(
+        &mut self,
+        configs: &[Config],
+        default_image: Option<&Frame>,
+        progress: Progress,
+    ) -> Result<(Vec<ConfigResult>, Vec<Frame>)> {
+        let (world, camera, opts) = (&mut *self.world, self.camera, self.opts);
+        let n = configs.len();
+        let mut images = Vec::with_capacity(n);
+        for (i, c) in configs.iter().enumerate() {
+            images.push(render_config(world, camera, c, opts).0);
+            progress("images", i as u64 + 1, n as u64);
+        }
+        let mut times = vec![Vec::new(); n];
+        let total = (opts.passes.max(1) * n) as u64;
+        for p in 0..opts.passes.max(1) {
+            for k in 0..n {
+                let i = (k + p) % n;
+                let (_, stats) = render_config(world, camera, &configs[i], opts);
+                let b = stats.breakdown();
+                times[i].push((b.frame_ms, b.trace_ms));
+                progress("timing", (p * n + k) as u64 + 1, total);
+            }
+        }
+        let default_image = default_image.unwrap_or(&images[0]);
+        let mut results = Vec::with_capacity(n);
+        for (i, c) in configs.iter().enumerate() {
+            let (err, map) = image::compare(self.reference_frame, &images[i]);
+            let file = format!("maps/{}.png", slug(&c.name));
+            image::save_map(&map, opts.width, opts.height, &self.dir.join(&file))
+                .with_context(|| format!("cannot write {file}"))?;
+            let geometry = config_geometry(world, self.reference, camera, c, opts);
+            progress("geometry", i as u64 + 1, n as u64);
+            let mut frame: Vec<f64> = times[i].iter().map(|t| t.0).collect();
+            let mut trace: Vec<f64> = times[i].iter().map(|t| t.1).collect();
+            results.push(ConfigResult {
+                name: c.name.clone(),
+                knob: c.knob.clone(),
+                settings: scaled(c, opts),
+                samples: c.samples,
+                scale: c.scale,
+                frame_ms: median(&mut frame),
+                trace_ms: median(&mut trace),
+                flip_mean: err.flip_mean,
+                flip_p95: err.flip_p95,
+                flip_p99: err.flip_p99,
+                psnr: err.psnr,
+                geometric_failures: geometry.iter().map(|g| g.failures).sum(),
+                geometry,
+                same_image_as_default: images[i] == *default_image,
+                pareto: false,
+                error_map: file,
+            });
+        }
+        Ok((results, images))
+    }
+}
+
+/// Combinations the one-knob front suggests: each of its two fastest
+/// time savers (faster than the defaults, another image) with each of its
+/// two cheapest error reducers (less error than the defaults), where both
+/// turn different knobs and the pair is not swept already.
+pub fn suggest(configs: &[Config], results: &[ConfigResult]) -> Vec<Config> {
+    let points: Vec<(String, f64, f64)> = results.iter().map(|r| (r.name.clone(), r.frame_ms, r.flip_mean)).collect();
+    let front = pareto_front(&points);
+    let Some(default) = results.iter().find(|r| r.knob == "default") else { return Vec::new() };
+    let on_front = |r: &&ConfigResult| front.contains(&r.name) && !r.same_image_as_default && r.knob != "combination";
+    let mut savers: Vec<&ConfigResult> =
+        results.iter().filter(on_front).filter(|r| r.frame_ms < default.frame_ms).collect();
+    savers.sort_by(|a, b| a.frame_ms.total_cmp(&b.frame_ms));
+    let mut reducers: Vec<&ConfigResult> =
+        results.iter().filter(on_front).filter(|r| r.flip_mean < default.flip_mean).collect();
+    reducers.sort_by(|a, b| a.frame_ms.total_cmp(&b.frame_ms));
+    let config = |r: &ConfigResult| configs.iter().find(|c| c.name == r.name);
+    let mut out = Vec::new();
+    for s in savers.iter().take(2) {
+        for r in reducers.iter().take(2) {
+            let (Some(a), Some(b)) = (config(s), config(r)) else { continue };
+            let name = format!("{} + {}", a.name, b.name);
+            if a.knob == b.knob || configs.iter().any(|c| c.name == name) {
+                continue;
+            }
+            if let Some(c) = combine(&configs[0], a, b, name) {
+                out.push(c);
+            }
+        }
+    }
+    out
+}
+
+/// `a` with what `b` changes from `base` (settings field by field,
+/// samples, scale, no-skip) also changed.
+fn combine(base: &Config, a: &Config, b: &Config, name: String) -> Option<Config> {
+    let (Ok(serde_json::Value::Object(mut va)), Ok(serde_json::Value::Object(vb)), Ok(serde_json::Value::Object(v0))) =
+        (serde_json::to_value(&a.settings), serde_json::to_value(&b.settings), serde_json::to_value(&base.settings))
+    else {
+        return None;
+    };
+    for (k, v) in vb {
+        if v0.get(&k) != Some(&v) {
+            va.insert(k, v);
+        }
+    }
+    let settings = serde_json::from_value(serde_json::Value::Object(va)).ok()?;
+    Some(Config {
+        name,
+        knob: "front combination".into(),
+        settings,
+        samples: if b.samples != base.samples { b.samples } else { a.samples },
+        scale: if b.scale != base.scale { b.scale } else { a.scale },
+        no_skip: a.no_skip || b.no_skip,
+    })
+}
+
 /// A file-name form of a configuration name.
 pub fn slug(name: &str) -> String {
     let s: String = name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '.' { c } else { '-' }).collect();
@@ -410,6 +500,50 @@ mod tests {
         let points = [p("a", 10.0, 0.1), p("b", 20.0, 0.05), p("c", 30.0, 0.06), p("d", 5.0, 0.2), p("e", 20.0, 0.05)];
         // c is dominated by b; b and e tie (both kept).
         assert_eq!(pareto_front(&points), vec!["d", "a", "b", "e"]);
+    }
+
+    fn result(c: &Config, frame_ms: f64, flip_mean: f64, same: bool) -> ConfigResult {
+        ConfigResult {
+            name: c.name.clone(),
+            knob: c.knob.clone(),
+            settings: c.settings.clone(),
+            samples: c.samples,
+            scale: c.scale,
+            frame_ms,
+            trace_ms: frame_ms / 2.0,
+            flip_mean,
+            flip_p95: flip_mean,
+            flip_p99: flip_mean,
+            psnr: Some(30.0),
+            geometry: Vec::new(),
+            geometric_failures: 0,
+            same_image_as_default: same,
+            pareto: false,
+            error_map: String::new(),
+        }
+    }
+
+    #[test]
+    fn the_front_suggests_savers_combined_with_reducers() {
+        let c = configs(&RenderSettings::default(), 10.0);
+        let by = |n: &str| c.iter().find(|k| k.name == n).unwrap();
+        let results = vec![
+            result(by("default"), 100.0, 0.02, true),
+            result(by("primary single"), 90.0, 0.02, true), // same image: not a saver
+            result(by("scale 0.5"), 30.0, 0.08, false),
+            result(by("no shadows"), 60.0, 0.05, false),
+            result(by("depth 5"), 110.0, 0.019, false),
+            result(by("4 samples"), 400.0, 0.008, false),
+            result(by("16 samples"), 1600.0, 0.004, false),
+        ];
+        let s = suggest(&c, &results);
+        let names: Vec<&str> = s.iter().map(|k| k.name.as_str()).collect();
+        // "scale 0.5 + 4 samples" is swept already.
+        assert_eq!(names, ["scale 0.5 + depth 5", "no shadows + depth 5", "no shadows + 4 samples"]);
+        let k = &s[0];
+        assert_eq!((k.scale, k.samples, k.settings.max_depth), (0.5, 1, 5));
+        let k = &s[2];
+        assert!(!k.settings.shadows && k.samples == 4 && k.scale == 1.0 && k.settings.max_depth == 3);
     }
 
     #[test]
