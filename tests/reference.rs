@@ -38,9 +38,10 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use common::*;
+use raypack::accel::traverse::alpha_passes;
 use raypack::accel::{Hit, Ray};
 use raypack::geom::Aabb;
-use raypack::reference::{Doubt, Judged, Reference};
+use raypack::reference::{AlphaVerdict, Doubt, Judged, Reference};
 use raypack::render::tiles::record_rays;
 use raypack::render::{Mode, Modes, RayKind, RenderSettings, World};
 use raypack::scene::procedural::default_scene;
@@ -285,6 +286,91 @@ fn check(label: &str, world: &World, reference: &Reference, rays: &[Ray], tally:
     }
 }
 
+/// Points probed per scene with alpha-tested triangles (each: one production
+/// alpha test and one reference evaluation, no ray search: ~1 µs).
+const ALPHA_PROBES: usize = 40_000;
+/// Share of probes where the reference cannot tell pass from fail (its
+/// interval straddles the cutoff). Measured on Sponza: 24 of 40000
+/// (0.06%); an alpha error bound turning loose fails this.
+const MAX_ALPHA_UNSURE: f64 = 0.002;
+/// Sure probes required with an exact alpha within `ALPHA_NEAR` above and
+/// below the cutoff: they are what a shifted or inverted cutoff gets wrong
+/// (measured on Sponza: 120 above, 111 below).
+const MIN_ALPHA_NEAR: usize = 50;
+const ALPHA_NEAR: f64 = 0.05;
+
+/// Production's any-hit alpha test (`traverse::alpha_passes`, which every
+/// mode and the bit-exact oracle share) against the reference's own alpha
+/// evaluation, at random f32 weights on random alpha-tested triangles. The
+/// ray searches above see an alpha error only where a ray happens to meet
+/// an alpha edge with a sure verdict (a few rays per scene); these probes
+/// meet thousands. Returns a summary, or None without alpha-tested triangles.
+fn alpha_probes(name: &str, world: &World, reference: &Reference, seed: u64) -> Option<String> {
+    let accel = &world.accel;
+    let tested: Vec<(usize, usize)> = (0..accel.blases.len())
+        .flat_map(|b| {
+            let blas = &accel.blases[b];
+            (0..blas.alpha_index.len()).filter(move |&i| blas.alpha_index[i] != u32::MAX).map(move |i| (b, i))
+        })
+        .collect();
+    if tested.is_empty() {
+        return None;
+    }
+    let mut rng = Rng::new(seed);
+    let (mut sure, mut unsure, mut near_above, mut near_below, mut passes) = (0, 0, 0, 0, 0);
+    let mut failures = Vec::new();
+    for _ in 0..ALPHA_PROBES {
+        let (b, i) = tested[rng.below(tested.len())];
+        let blas = &accel.blases[b];
+        let (mut u, mut v) = (rng.f32(), rng.f32());
+        if u + v > 1.0 {
+            (u, v) = (1.0 - u, 1.0 - v);
+        }
+        let ours = alpha_passes(accel, blas, i, u, v);
+        let bary = [1.0 - u as f64 - v as f64, u as f64, v as f64];
+        // The f32 weight 1 - u - v rounds twice.
+        let werr = 4.0 * f32::EPSILON as f64;
+        let Some(range) = reference.alpha_at(b as u32, blas.primitive_ids[i], bary, werr) else {
+            failures.push(format!("mesh {b} leaf triangle {i}: alpha-tested in the BLAS but not by the reference"));
+            continue;
+        };
+        match range.verdict() {
+            AlphaVerdict::Unsure { .. } => unsure += 1,
+            verdict => {
+                sure += 1;
+                let pass = verdict == AlphaVerdict::Pass;
+                passes += pass as usize;
+                let d = range.alpha - range.cutoff;
+                near_above += (d >= 0.0 && d < ALPHA_NEAR) as usize;
+                near_below += (d < 0.0 && d > -ALPHA_NEAR) as usize;
+                if pass != ours && failures.len() < 10 {
+                    failures.push(format!(
+                        "mesh {b} leaf triangle {i} at (u, v) = ({u}, {v}): production {}, reference {range:?}",
+                        if ours { "passes" } else { "fails" }
+                    ));
+                }
+            }
+        }
+    }
+    let line = format!(
+        "alpha probes {name}: {ALPHA_PROBES} points on {} alpha-tested triangles, {sure} sure ({passes} pass), {unsure} unsure ({:.2}%), sure within {ALPHA_NEAR} of the cutoff: {near_above} above, {near_below} below",
+        tested.len(),
+        100.0 * unsure as f64 / ALPHA_PROBES as f64
+    );
+    report(&line);
+    assert!(failures.is_empty(), "{name}: the alpha test disagrees with the reference: {}", failures.join("; "));
+    assert!(
+        unsure as f64 <= MAX_ALPHA_UNSURE * ALPHA_PROBES as f64,
+        "{name}: too many unsure alpha probes (cap {}%): {line}",
+        100.0 * MAX_ALPHA_UNSURE
+    );
+    assert!(
+        near_above >= MIN_ALPHA_NEAR && near_below >= MIN_ALPHA_NEAR,
+        "{name}: too few sure probes near the cutoff to see it move: {line}"
+    );
+    Some(line)
+}
+
 fn reference_case(i: usize) {
     let case = &CASES[i];
     let name = case.name;
@@ -327,6 +413,10 @@ fn reference_case(i: usize) {
     check(&format!("{name} random"), &world, &reference, &random, &mut generic);
     let aimed = random_rays(&bounds, &targets, n / 10, 0xED6E + i as u64, true);
     check(&format!("{name} edge"), &world, &reference, &aimed, &mut edge);
+    let alpha = alpha_probes(name, &world, &reference, 0xA1FA + i as u64);
+    if name == "Sponza" {
+        assert!(alpha.is_some(), "Sponza has alpha-tested foliage and chains");
+    }
 
     let summary = |t: &Tally| {
         let reasons = t.reasons.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ");

@@ -432,6 +432,10 @@ fn nan_and_inf_rays_are_defined_misses() {
                 assert!(same_hit(&hn[i], &hp[i]) && on[i] == op[i], "{name}: tmin -0 vs +0 differ on {:?}", pos[i]);
             }
         }
+        // Extreme rays are told apart by their inputs alone (not by the
+        // answer), so no regression moves rays there; the floor keeps the
+        // comparison meaningful (measured: 17546).
+        assert!(valid_checked - extreme >= 15_000, "only {} valid rays compared", valid_checked - extreme);
         format!(
             "NaN/Inf: {} rays x {} scenes, {invalid} invalid (all defined misses, max {max_invalid_cost} node visits), {} valid rays equal to the brute force, {extreme} valid rays with components beyond 1e+-30 (defined, within [tmin, tmax]), {:.1?}",
             rays.len(),
@@ -458,6 +462,12 @@ fn random_bits_vec(rng: &mut Rng, finite: bool) -> Vec3 {
 /// Degenerate and garbage geometry: the builders finish quickly with
 /// bounded depth and memory, the invariants hold, every traversal equals
 /// the brute force, and no degenerate triangle is ever hit.
+/// Share of the garbage rays that may disagree with the brute force because
+/// one of the two answers has an over/underflowed t. Measured: 12 of 26400
+/// (0.045%), all on random-bit and huge coordinates; twice that is the cap,
+/// so a traversal bug that disagrees on a few rays per thousand fails.
+const GARBAGE_INACCURATE_CAP: f64 = 1e-3;
+
 #[test]
 fn garbage_geometry_builds_bounded_and_degenerates_never_hit() {
     let line = within(240, "garbage geometry", || {
@@ -563,10 +573,14 @@ fn garbage_geometry_builds_bounded_and_degenerates_never_hit() {
             let b = w.accel.bounds();
             let rays: Vec<Ray> = (0..n)
                 .map(|_| {
+                    // The box grown by a tenth of its largest side on every
+                    // axis: a flat scene (all of one plane) gets origins off
+                    // its plane too, not only rays running inside it.
                     let o = if b.is_empty() || !b.diagonal().is_finite() {
                         rng.unit() * 20.0
                     } else {
-                        rng.in_box(&Aabb { min: b.min - b.diagonal() * 0.1, max: b.max + b.diagonal() * 0.1 })
+                        let pad = Vec3::splat(b.diagonal().max_element() * 0.1);
+                        rng.in_box(&Aabb { min: b.min - pad, max: b.max + pad })
                     };
                     let target = oracle.surface_point(&mut rng).filter(|p| p.is_finite());
                     let d = target.map_or(rng.unit(), |p| p - o);
@@ -575,7 +589,7 @@ fn garbage_geometry_builds_bounded_and_degenerates_never_hit() {
                 .collect();
             let (hits, occ) = trace_all(&w, &rays);
             let expected: Vec<Hit> = rays.par_iter().map(|r| oracle.closest(r)).collect();
-            let mut hit_count = 0;
+            let (mut hit_count, mut case_inaccurate) = (0, 0);
             // With coordinates near f32::MAX or tiny products, the triangle
             // test's t can overflow or underflow (and be wrong by far more than
             // any bound); the BVH may then cull differently from the brute
@@ -590,7 +604,7 @@ fn garbage_geometry_builds_bounded_and_degenerates_never_hit() {
                 if !same_hit(&hits[i], &expected[i])
                     && (!accurate(&hits[i], &rays[i]) || !accurate(&expected[i], &rays[i]))
                 {
-                    inaccurate += 1;
+                    case_inaccurate += 1;
                     continue;
                 }
                 assert!(
@@ -608,12 +622,23 @@ fn garbage_geometry_builds_bounded_and_degenerates_never_hit() {
                 }
             }
             if name.starts_with("100k") {
-                // Every copy ties: the smallest primitive wins in every mode.
+                // Every copy ties: the smallest primitive wins in every mode
+                // (on enough hits that this says something).
+                assert!(hit_count * 4 >= rays.len(), "{name}: only {hit_count} of {} rays hit", rays.len());
                 assert!(hits.iter().filter(|h| h.is_hit()).all(|h| h.primitive == 0), "{name}: tie-break");
             }
+            // Only coordinates near the ends of the f32 range can make a
+            // triangle's t overflow or underflow: elsewhere every ray must
+            // equal the brute force.
+            let extreme = name.contains("bit patterns") || name.contains("huge");
+            assert!(
+                extreme || case_inaccurate == 0,
+                "{name}: {case_inaccurate} rays disagree with the brute force with an inaccurate t, on ordinary coordinates"
+            );
+            inaccurate += case_inaccurate;
             total_rays += rays.len();
             lines.push(format!(
-                "{name}: {} tris ({valid} non-degenerate), build {build:.1?}, {nodes} nodes, depth {depth}, {} bytes, {} rays ({hit_count} hits) = brute force",
+                "{name}: {} tris ({valid} non-degenerate), build {build:.1?}, {nodes} nodes, depth {depth}, {} bytes, {} rays ({hit_count} hits) = brute force, {case_inaccurate} with an inaccurate t",
                 tris.len(),
                 blas.memory_bytes(),
                 rays.len()
@@ -646,12 +671,19 @@ fn garbage_geometry_builds_bounded_and_degenerates_never_hit() {
         for l in &lines {
             report(&format!("garbage {l}"));
         }
-        format!(
-            "garbage total: {total_rays} rays, all equal to the brute force except {inaccurate} whose triangle t over/underflowed (f32 t off the f64 one by > 1e-3), {:.1?}",
+        let line = format!(
+            "garbage total: {total_rays} rays, all equal to the brute force except {inaccurate} whose triangle t over/underflowed (f32 t off the f64 one by > 1e-3; cap {GARBAGE_INACCURATE_CAP:e} of the rays), {:.1?}",
             start.elapsed()
-        )
+        );
+        (line, inaccurate, total_rays)
     });
+    let (line, inaccurate, total_rays) = line;
     report(&line);
+    assert!(total_rays >= 25_000, "only {total_rays} rays compared");
+    assert!(
+        inaccurate as f64 <= GARBAGE_INACCURATE_CAP * total_rays as f64,
+        "{inaccurate} of {total_rays} rays excused as inaccurate: more than the cap {GARBAGE_INACCURATE_CAP:e}"
+    );
 }
 
 /// Invariants (bounds, each triangle once, SAH, depth, determinism) on
@@ -803,7 +835,15 @@ fn spawned_rays_never_hit_their_own_triangle() {
     let mut total_spawned = 0usize;
     let mut total_self = 0usize;
     let mut total_sliver = 0usize;
-    for (name, scene) in [("log-uniform triangles", scene1), ("random instance transforms", scene2)] {
+    // Caps on the two buckets that depend on the traced answer (measured:
+    // 1964 of 11960 and 197 of 10004 hits ill-conditioned; 14 and 0 sliver
+    // false hits in ~79000 spawned rays): 1.3-1.5x the measured share, so a
+    // triangle test whose t or weights go wrong on a few percent more hits,
+    // or an offset that leaves more slivers re-hit, fails.
+    // (name, scene, ill-conditioned share of hits, sliver false hits share of spawned rays)
+    for (name, scene, ill_cap, sliver_cap) in
+        [("log-uniform triangles", scene1, 0.22, 5e-4), ("random instance transforms", scene2, 0.03, 1e-4)]
+    {
         let w = world(scene);
         let oracle = Oracle::new(&w);
         // Incoming rays aimed at triangle points from log-uniform distances.
@@ -889,6 +929,21 @@ fn spawned_rays_never_hit_their_own_triangle() {
         for e in &examples {
             println!("SELF-HIT {name}: {e}");
         }
+        let hit_count = hits.iter().filter(|h| h.is_hit()).count();
+        assert!(
+            hit_count >= 9_000 && spawned_rays.len() >= 60_000,
+            "{name}: {hit_count} hits, {} spawned rays",
+            spawned_rays.len()
+        );
+        assert!(
+            ill as f64 <= ill_cap * hit_count as f64,
+            "{name}: {ill} of {hit_count} hits ill-conditioned (cap {ill_cap})"
+        );
+        assert!(
+            sliver_false_hits as f64 <= sliver_cap * spawned_rays.len() as f64,
+            "{name}: {sliver_false_hits} of {} spawned rays re-hit a sliver (cap {sliver_cap})",
+            spawned_rays.len()
+        );
         total_spawned += spawned_rays.len();
         total_self += self_hits;
         lines.push(format!(
@@ -966,6 +1021,7 @@ fn shadows_have_no_acne_and_do_not_leak() {
     }
     let mut lines = Vec::new();
     let (mut acne_total, mut leak_total, mut compared_total, mut ambiguous_total, mut shift_total) = (0, 0, 0, 0, 0);
+    let mut skipped_total = 0;
     let (mut worst_leak, mut worst_offset) = (0, 0f64);
     let tilt = glam::DQuat::from_euler(glam::EulerRot::XYZ, 0.3, 0.7, -0.2);
     for &(offset, scale) in &configs {
@@ -1097,7 +1153,7 @@ fn shadows_have_no_acne_and_do_not_leak() {
                     let (mut acne, mut leak, mut compared, mut ambiguous, mut shift) = (0, 0, 0, 0, 0);
                     for (i, r) in reference.iter().enumerate() {
                         let Some((lit_ref, lit_own)) = *r else {
-                            ambiguous += 1;
+                            skipped_total += 1;
                             continue;
                         };
                         // Ours: lit only with a shadow ray that was not occluded.
@@ -1156,12 +1212,24 @@ fn shadows_have_no_acne_and_do_not_leak() {
         println!("{l}");
     }
     report(&format!(
-        "acne/leaks: {} configs (offset x scale) x 2 orientations x 2 placements x 3 light angles (1, 5, 60 deg), {width}x{height} px: {compared_total} pixels compared with the f64 reference ({ambiguous_total} skipped: background, silhouette, terminator, shadow edge), {acne_total} acne, {leak_total} leaks (worst image {worst_leak}), {shift_total} shadow-edge shifts by the origin offset (worst offset {worst_offset:.1e} of the scene scale), {:.1?}",
+        "acne/leaks: {} configs (offset x scale) x 2 orientations x 2 placements x 3 light angles (1, 5, 60 deg), {width}x{height} px: {compared_total} pixels compared with the f64 reference ({skipped_total} skipped: background, silhouette, terminator, shadow edge, another primary hit; {ambiguous_total} differing where the shadow ray's own origin is at a shadow edge), {acne_total} acne, {leak_total} leaks (worst image {worst_leak}), {shift_total} shadow-edge shifts by the origin offset (worst offset {worst_offset:.1e} of the scene scale), {:.1?}",
         configs.len(),
         start.elapsed()
     ));
     assert_eq!(acne_total, 0, "shadow acne");
     assert!(worst_leak <= 1, "more than one leaking pixel in an image");
+    // Skipped pixels include those whose primary hit is another instance than
+    // the f64 one, and ambiguous ones are differences: both grow when the
+    // tracer goes wrong. Measured: 16146 skipped of 101376 (15.9%), 0
+    // ambiguous, 0 shifts; caps 18% (the geometry's own silhouettes and
+    // terminators are most of it) and 0.1% of the compared pixels.
+    let pixels = compared_total + skipped_total;
+    assert!(compared_total >= 80_000, "only {compared_total} pixels compared");
+    assert!(skipped_total as f64 <= 0.18 * pixels as f64, "{skipped_total} of {pixels} pixels skipped (cap 18%)");
+    assert!(
+        (ambiguous_total + shift_total) as f64 <= 1e-3 * compared_total as f64,
+        "{ambiguous_total} ambiguous and {shift_total} shifted of {compared_total} pixels (cap 0.1%)"
+    );
 }
 
 // ---------------------------------------------------------------- 3g
@@ -1302,6 +1370,19 @@ fn grazing_rays_on_long_thin_triangles() {
     println!("worst t: {worst_example}");
     assert_eq!(false_hits, 0, "false hits on grazing rays");
     assert_eq!(false_misses, 0, "false misses on grazing rays");
+    // Ill-conditioned rays are told apart by the geometry alone, so a
+    // regression cannot move rays there; the floors keep the checked part
+    // large (measured: 42526 checked rays, 21056 hits). Their false hits do
+    // depend on the tracer: measured 32 of 209474 (0.015%), cap 0.1%.
+    assert!(
+        rays_total - ill_rays >= 40_000 && hits_total >= 20_000,
+        "{} rays checked, {hits_total} hits",
+        rays_total - ill_rays
+    );
+    assert!(
+        ill_false_hits as f64 <= 1e-3 * ill_rays as f64,
+        "{ill_false_hits} false hits on {ill_rays} ill-conditioned rays (cap 0.1%)"
+    );
 }
 
 // ---------------------------------------------------------------- 3h
@@ -1518,4 +1599,14 @@ fn instance_transforms_match_world_space_geometry() {
     ));
     assert_eq!(bad, 0);
     assert_eq!(front_mismatch, 0);
+    // Instanced and baked vertices round differently, so at edges and at
+    // equal depths the two can legitimately pick different triangles; a
+    // tracer that picks wrong ones more often shows up here first.
+    // Measured 4988 of 30000 (16.6%); cap 20%.
+    assert!(agree >= 22_500, "only {agree} of {} rays hit the same triangle as the world-space copy", rays.len());
+    assert!(
+        disagree_near_edge as f64 <= 0.2 * rays.len() as f64,
+        "{disagree_near_edge} of {} rays differ from the world-space copy (cap 20%)",
+        rays.len()
+    );
 }

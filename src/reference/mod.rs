@@ -29,7 +29,7 @@ pub mod render;
 use std::cell::Cell;
 use std::ops::ControlFlow;
 
-use glam::{DAffine3, DMat3, DVec3, Vec2};
+use glam::{DAffine3, DMat3, DVec3};
 
 use crate::accel::Ray;
 use crate::geom::numerics::UNIT_ROUNDOFF;
@@ -607,64 +607,155 @@ impl<'a> Reference<'a> {
         matches!(self.alpha_verdict(inst, primitive, c), AlphaVerdict::Pass | AlphaVerdict::Unsure { pass: true })
     }
 
-    /// The alpha test of a candidate: the material's alpha (base color
-    /// factor times COLOR_0 alpha times the base color texture's alpha) at
-    /// the candidate's weights against the material's cutoff.
+    /// The alpha test of a candidate (see `alpha_at`), with the f32 test's
+    /// weight error at this candidate.
     fn alpha_verdict(&self, inst: &RefInstance, primitive: u32, c: &Candidate) -> AlphaVerdict {
+        let werr: f64 = c.weight_err.iter().sum::<f64>() + 8.0 * UNIT_ROUNDOFF;
+        self.alpha_at(inst.mesh, primitive, c.bary, werr).map_or(AlphaVerdict::Pass, |a| a.verdict())
+    }
+
+    /// The alpha test of triangle `primitive` of mesh `mesh` at weights
+    /// `bary` (of vertices 0, 1, 2) known to within `werr` (summed over the
+    /// three): the material's alpha (base color factor times COLOR_0 alpha
+    /// times the base color texture's alpha) against its cutoff. Sure when
+    /// every alpha within reach of the error is on the same side: the
+    /// vertex alpha's interpolation error, and the texture alpha's range over
+    /// the uv error box (`texel_alpha_range`), so that neither a texture flat
+    /// around the sample (most of an alpha mask) nor a precisely known uv on
+    /// an alpha edge leaves doubt. None when the triangle is not alpha-tested
+    /// (or the reference was built without the alpha test).
+    pub fn alpha_at(&self, mesh: u32, primitive: u32, bary: [f64; 3], werr: f64) -> Option<AlphaRange> {
         if !self.alpha {
-            return AlphaVerdict::Pass;
+            return None;
         }
-        let mesh = &self.scene.meshes[inst.mesh as usize];
-        let Some(material) =
-            mesh.triangle_materials.get(primitive as usize).and_then(|&m| self.scene.materials.get(m as usize))
-        else {
-            return AlphaVerdict::Pass;
-        };
-        let Some(cutoff) = material.alpha_mode.cutoff() else { return AlphaVerdict::Pass };
+        let mesh = &self.scene.meshes[mesh as usize];
+        let material =
+            mesh.triangle_materials.get(primitive as usize).and_then(|&m| self.scene.materials.get(m as usize))?;
+        let cutoff = material.alpha_mode.cutoff()?;
+        let cutoff = cutoff as f64;
         let idx = mesh.triangles[primitive as usize].map(|k| k as usize);
-        let w = c.bary;
+        let w = bary;
         let vertex_alpha: [f64; 3] =
             idx.map(|k| material.base_color.w as f64 * mesh.colors.get(k).map_or(1.0, |c| c.w as f64));
-        let mut alpha: f64 = (0..3).map(|i| vertex_alpha[i] * w[i]).sum();
+        let alpha: f64 = (0..3).map(|i| vertex_alpha[i] * w[i]).sum();
         let amax = vertex_alpha.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
-        // The f32 weights are off by bary_err; the f32 sums by a few u.
-        let werr: f64 = c.weight_err.iter().sum::<f64>() + 8.0 * UNIT_ROUNDOFF;
-        let mut err = amax * werr;
+        // The vertex alpha's interval: weight errors, and the f32 sums by a few u.
+        let spread = amax * werr + amax * 8.0 * UNIT_ROUNDOFF;
+        let (vlo, vhi) = (alpha - spread, alpha + spread);
         let tex = material.base_color_texture.and_then(|t| self.scene.textures.get(t.texture as usize).map(|x| (t, x)));
-        if let Some((tref, texture)) = tex {
-            let uvs = idx.map(|k| mesh.uvs.get(k).map_or(glam::DVec2::ZERO, |u| u.as_dvec2()));
-            let uv = uvs[0] * w[0] + uvs[1] * w[1] + uvs[2] * w[2];
-            let uv = tref.uv(uv.as_vec2());
-            let size = texture.image.width.max(texture.image.height) as f64;
-            let umax = uvs.iter().fold(1.0f64, |a, u| a.max(u.abs().max_element()));
-            // uv error in texels: weight errors times the uv spread, plus
-            // the f32 rounding of uv (and its transform) and of the texel
-            // position; a bilinear alpha changes by at most 1 per texel on
-            // each axis.
-            let texels = (werr * 2.0 * umax + 16.0 * UNIT_ROUNDOFF * umax) * size * transform_gain(&tref) + 1e-4;
-            let a = texture.sample_alpha(uv) as f64;
-            if texture.sampler.nearest {
-                // Nearest: a texel boundary within reach can flip the alpha.
-                let d = (texels / size) as f32;
-                let around = [Vec2::new(d, d), Vec2::new(-d, d), Vec2::new(d, -d), Vec2::new(-d, -d)];
-                let (lo, hi) = around
-                    .iter()
-                    .map(|o| texture.sample_alpha(uv + *o) as f64)
-                    .fold((a, a), |(l, h), s| (l.min(s), h.max(s)));
-                alpha *= a;
-                err += amax * (hi - lo) + alpha.abs() * werr;
-            } else {
-                alpha *= a;
-                err += amax * 2.0 * texels + alpha.abs() * 4.0 * UNIT_ROUNDOFF;
+        let (central, lo, hi) = match tex {
+            None => (alpha, vlo, vhi),
+            Some((tref, texture)) => {
+                let uvs = idx.map(|k| mesh.uvs.get(k).map_or(glam::DVec2::ZERO, |u| u.as_dvec2()));
+                let uv = uvs[0] * w[0] + uvs[1] * w[1] + uvs[2] * w[2];
+                let uv = tref.uv(uv.as_vec2()).as_dvec2();
+                let umax = uvs.iter().fold(1.0f64, |a, u| a.max(u.abs().max_element()));
+                // uv error: the weight errors times the uv spread, plus the
+                // f32 rounding of uv (and its transform) and of the texel position.
+                let duv = (werr * 2.0 * umax + 16.0 * UNIT_ROUNDOFF * umax) * transform_gain(&tref)
+                    + 1e-4 / texture.image.width.max(texture.image.height) as f64;
+                let a = texture.sample_alpha(uv.as_vec2()) as f64;
+                let (tlo, thi) = texel_alpha_range(texture, uv, duv, a);
+                let products = [vlo * tlo, vlo * thi, vhi * tlo, vhi * thi];
+                let lo = products.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+                let hi = products.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+                // The f32 lerps and the final product round by a few u.
+                let slack = 8.0 * UNIT_ROUNDOFF * hi.abs().max(lo.abs());
+                (alpha * a, lo - slack, hi + slack)
+            }
+        };
+        Some(AlphaRange { cutoff, alpha: central, lo, hi })
+    }
+}
+
+/// An alpha-tested point as the reference sees it: the cutoff, the alpha
+/// at the exact weights, and the interval any f32 evaluation within the
+/// error bounds can land in.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlphaRange {
+    pub cutoff: f64,
+    pub alpha: f64,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl AlphaRange {
+    /// Pass or fail when the whole interval is on one side of the cutoff.
+    pub fn verdict(&self) -> AlphaVerdict {
+        if self.lo >= self.cutoff {
+            AlphaVerdict::Pass
+        } else if self.hi < self.cutoff {
+            AlphaVerdict::Fail
+        } else {
+            AlphaVerdict::Unsure { pass: self.alpha >= self.cutoff }
+        }
+    }
+}
+
+/// The least and greatest alpha (0..1) that a sample of `texture`'s base
+/// level anywhere in the uv box `uv +- duv` can take, given `at`, its value
+/// at `uv`. Two bounds, intersected: the texels the filter can read there
+/// (a bilinear value is a convex combination of its four texels, a nearest
+/// one is a texel), and for bilinear filtering `at` plus the steepest slope
+/// between neighbouring texels of the box times its half-size in texels
+/// (bilinear is piecewise linear along each axis). (0, 1) when the box is
+/// not finite or spans more than `MAX_SPAN` texels on an axis.
+fn texel_alpha_range(texture: &crate::scene::Texture, uv: glam::DVec2, duv: f64, at: f64) -> (f64, f64) {
+    const MAX_SPAN: i64 = 64;
+    let img = &*texture.image;
+    let (w, h) = (img.width as i64, img.height as i64);
+    // Texel-space coordinates (texel centres at integers).
+    let axis = |c: f64, size: i64| {
+        let (lo, hi) = ((c - duv) * size as f64 - 0.5, (c + duv) * size as f64 - 0.5);
+        if !(lo.is_finite() && hi.is_finite()) || hi - lo > MAX_SPAN as f64 {
+            return None;
+        }
+        // Bilinear reads floor(x) and floor(x) + 1; nearest reads round(x).
+        Some(if texture.sampler.nearest {
+            ((lo + 0.5).floor() as i64, (hi + 0.5).floor() as i64)
+        } else {
+            (lo.floor() as i64, hi.floor() as i64 + 1)
+        })
+    };
+    let (Some((x0, x1)), Some((y0, y1))) = (axis(uv.x, w), axis(uv.y, h)) else { return (0.0, 1.0) };
+    let texel = |x: i64, y: i64| {
+        let (tx, ty) = (wrap_texel(x, w, texture.sampler.wrap_s), wrap_texel(y, h, texture.sampler.wrap_t));
+        img.rgba8[4 * (ty * w + tx) as usize + 3] as f64 / 255.0
+    };
+    let (mut lo, mut hi, mut slope) = (1.0f64, 0.0f64, 0.0f64);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let a = texel(x, y);
+            (lo, hi) = (lo.min(a), hi.max(a));
+            if x < x1 {
+                slope = slope.max((texel(x + 1, y) - a).abs());
+            }
+            if y < y1 {
+                slope = slope.max((texel(x, y + 1) - a).abs());
             }
         }
-        let pass = alpha >= cutoff as f64;
-        if (alpha - cutoff as f64).abs() <= err {
-            AlphaVerdict::Unsure { pass }
-        } else if pass {
-            AlphaVerdict::Pass
-        } else {
-            AlphaVerdict::Fail
+    }
+    if texture.sampler.nearest {
+        return (lo, hi);
+    }
+    // The f32 lerps of `at` round by a few u; the slope bound covers the box.
+    let reach = slope * duv * (w + h) as f64 + 8.0 * UNIT_ROUNDOFF;
+    (lo.max(at - reach), hi.min(at + reach))
+}
+
+/// A texel index wrapped into `0..size` (glTF sampler wrap modes).
+fn wrap_texel(i: i64, size: i64, mode: crate::scene::Wrap) -> i64 {
+    use crate::scene::Wrap;
+    match mode {
+        Wrap::Repeat => i.rem_euclid(size),
+        Wrap::ClampToEdge => i.clamp(0, size - 1),
+        Wrap::MirroredRepeat => {
+            let m = i.rem_euclid(2 * size);
+            if m < size {
+                m
+            } else {
+                2 * size - 1 - m
+            }
         }
     }
 }
@@ -683,7 +774,7 @@ pub fn widen_ray(r: &Ray) -> Ray64 {
 mod tests {
     use super::*;
     use crate::scene::{AlphaMode, Instance, Material, Mesh};
-    use glam::{Affine3A, Vec3, Vec4};
+    use glam::{Affine3A, Vec2, Vec3, Vec4};
 
     /// The unit right triangle in z = 0, as a mesh (twice: primitives 0 and 1 coincide).
     fn tri_mesh(copies: usize) -> Mesh {
