@@ -341,7 +341,7 @@ fn alpha_probes(name: &str, world: &World, reference: &Reference, seed: u64) -> 
                 let pass = verdict == AlphaVerdict::Pass;
                 passes += pass as usize;
                 let d = range.alpha - range.cutoff;
-                near_above += (d >= 0.0 && d < ALPHA_NEAR) as usize;
+                near_above += (0.0..ALPHA_NEAR).contains(&d) as usize;
                 near_below += (d < 0.0 && d > -ALPHA_NEAR) as usize;
                 if pass != ours && failures.len() < 10 {
                     failures.push(format!(
