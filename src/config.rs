@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use winit::keyboard::KeyCode;
 
+use crate::accel::{BuildSettings, Builder};
 use crate::render::RenderSettings;
 
 /// The defaults, compiled into the binary.
@@ -26,8 +27,25 @@ pub struct Config {
     pub view: ViewConfig,
     pub camera: CameraConfig,
     pub lights: LightConfig,
+    pub bvh: BvhConfig,
     pub render: RenderSettings,
     pub keys: KeyBindings,
+}
+
+/// How the viewer builds BLASes (the overlay's Scene section switches the
+/// builder and rebuilds in the background).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BvhConfig {
+    pub builder: Builder,
+    /// SBVH spatial-split threshold (`BuildSettings::split_alpha`), 0..=1.
+    pub split_alpha: f32,
+}
+
+impl BvhConfig {
+    pub fn settings(&self) -> BuildSettings {
+        BuildSettings { builder: self.builder, split_alpha: self.split_alpha, ..BuildSettings::default() }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -334,6 +352,7 @@ impl From<Key> for String {
 pub struct CliOverrides {
     pub width: Option<u32>,
     pub height: Option<u32>,
+    pub builder: Option<Builder>,
 }
 
 /// Why a configuration could not be loaded. Messages name the file and the key.
@@ -397,6 +416,9 @@ impl Config {
         if let Some(h) = cli.height {
             self.window.height = h;
         }
+        if let Some(b) = cli.builder {
+            self.bvh.builder = b;
+        }
     }
 
     /// Range checks serde cannot express.
@@ -419,6 +441,9 @@ impl Config {
         unit("view.min_scale", self.view.min_scale)?;
         positive("view.target_frame_ms", self.view.target_frame_ms)?;
         positive("view.exposure", self.view.exposure)?;
+        if !(0.0..=1.0).contains(&self.bvh.split_alpha) {
+            return Err(("bvh.split_alpha", format!("must be in [0, 1], got {}", self.bvh.split_alpha)));
+        }
         positive("camera.speed", self.camera.speed)?;
         positive("camera.fast_multiplier", self.camera.fast_multiplier)?;
         positive("camera.scroll_factor", self.camera.scroll_factor)?;
@@ -527,6 +552,11 @@ mod tests {
         assert!(e.starts_with("config file user.toml"), "{e}");
         let e = user("[view]\nresolution_scale = 2.0\n").unwrap_err().to_string();
         assert!(e.contains("view.resolution_scale") && e.contains("(0, 1]"), "{e}");
+        let e = user("[bvh]\nsplit_alpha = 2.0\n").unwrap_err().to_string();
+        assert!(e.contains("bvh.split_alpha") && e.contains("[0, 1]"), "{e}");
+        let e = user("[bvh]\nbuilder = \"kd\"\n").unwrap_err().to_string();
+        assert!(e.contains("bvh.builder") && e.contains("sbvh"), "{e}");
+        assert_eq!(user("[bvh]\nbuilder = \"sbvh\"\n").unwrap().bvh.builder, Builder::Sbvh);
     }
 
     #[test]
@@ -539,9 +569,10 @@ mod tests {
         assert_eq!(c.view.exposure, 2.0);
         assert_eq!(c.render.max_depth, 3);
         // The command line overrides the file.
-        c.apply(&CliOverrides { width: Some(640), height: None });
+        c.apply(&CliOverrides { width: Some(640), height: None, builder: Some(Builder::Sbvh) });
         assert_eq!(c.window.width, 640);
         assert_eq!(c.window.height, 720);
+        assert_eq!(c.bvh.builder, Builder::Sbvh);
     }
 
     #[test]

@@ -231,6 +231,18 @@ fn stats_reports_bvh() {
     assert_eq!(head(&named_out), head(&stdout));
     assert!(stdout.starts_with("scene: default scene (embedded)"), "{stdout}");
     check_stats_figures(&stdout, &default_scene());
+    assert!(stdout.contains("(binned builder)"), "{stdout}");
+    // The SBVH: its own SAH cost, and references to at least every triangle.
+    let sbvh = raypack(&["stats", "--builder", "sbvh"]);
+    let (sbvh_out, sbvh_err) = text(&sbvh);
+    assert!(sbvh.status.success(), "{sbvh_err}");
+    let blas = sbvh_out.lines().find(|l| l.starts_with("BLAS:")).expect("a BLAS line");
+    assert!(blas.contains("(sbvh builder)"), "{blas}");
+    positive("SBVH SAH cost", number_after(blas, "SAH cost"));
+    let (refs, tris) = (number_after(blas, "mean),"), number_after(blas, "references to"));
+    assert!(refs >= tris && tris == number_after(&stdout, "references to"), "{blas}");
+    assert_clean_error(&raypack(&["stats", "--builder", "kd"]), "binned");
+    assert_clean_error(&raypack(&["stats", "--split-alpha", "2"]), "between 0 and 1");
 }
 
 /// The `stats` figures against what the scene implies. Node and leaf counts

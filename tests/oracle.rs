@@ -10,8 +10,12 @@
 //! closest hit.
 //!
 //! Invariants: bounds containment, every non-degenerate triangle exactly
-//! once, reported statistics (SAH cost, depth, leaves) equal to recomputed
-//! ones, depth <= MAX_DEPTH, and the same tree on 1 and 2 threads.
+//! once (at least once, and covered by its references' leaves, with spatial
+//! splits), reported statistics (SAH cost, depth, leaves) equal to
+//! recomputed ones, depth <= MAX_DEPTH, and the same tree on 1 and 2 threads.
+//!
+//! Every case runs with both BLAS builders (binned and SBVH): the trees
+//! differ, the answers must not.
 //!
 //! Needs the shared scenes (`RAYPACK_SCENES`, else `../shared/scenes`) for
 //! every case but the default scene: a missing scene fails the test unless
@@ -23,7 +27,7 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use common::*;
-use raypack::accel::{BuildSettings, Hit, Ray};
+use raypack::accel::{BuildSettings, Builder, Hit, Ray};
 use raypack::render::tiles::record_rays;
 use raypack::render::{Mode, Modes, RayKind, RenderSettings, World};
 use raypack::scene::procedural::default_scene;
@@ -51,10 +55,14 @@ const CASES: [Case; 6] = [
     },
 ];
 
-static WORLDS: [OnceLock<Option<World>>; 6] = [const { OnceLock::new() }; 6];
+static WORLDS: [[OnceLock<Option<World>>; 6]; 2] = [const { [const { OnceLock::new() }; 6] }; 2];
 
-fn world_of(i: usize) -> Option<&'static World> {
-    WORLDS[i]
+fn settings(builder: Builder) -> BuildSettings {
+    BuildSettings::default().with_builder(builder)
+}
+
+fn world_of(i: usize, builder: Builder) -> Option<&'static World> {
+    WORLDS[builder as usize][i]
         .get_or_init(|| {
             let c = &CASES[i];
             let t = Instant::now();
@@ -62,8 +70,8 @@ fn world_of(i: usize) -> Option<&'static World> {
                 None => default_scene(),
                 Some(p) => load_shared(p)?,
             };
-            let w = world(scene);
-            println!("{}: loaded and built in {:.2?}", c.name, t.elapsed());
+            let w = World::new(scene, &settings(builder));
+            println!("{} ({builder}): loaded and built in {:.2?}", c.name, t.elapsed());
             Some(w)
         })
         .as_ref()
@@ -177,9 +185,9 @@ fn check_rays(label: &str, world: &World, oracle: &Oracle, rays: &[Ray], tally: 
     tally.occlusion_queries += occ_rays.len();
 }
 
-fn oracle_case(i: usize) {
-    let name = CASES[i].name;
-    let Some(world) = world_of(i) else { return };
+fn oracle_case(i: usize, builder: Builder) {
+    let name = format!("{} ({builder})", CASES[i].name);
+    let Some(world) = world_of(i, builder) else { return };
     let start = Instant::now();
     let oracle = Oracle::new(world);
     let tris = oracle.triangle_count().max(1);
@@ -231,13 +239,20 @@ fn oracle_case(i: usize) {
     assert!(tally.hits > tally.rays / 10, "{name}: too few hits ({}) for a meaningful oracle", tally.hits);
 }
 
-fn invariants_case(i: usize) {
-    let name = CASES[i].name;
-    let Some(world) = world_of(i) else { return };
+fn invariants_case(i: usize, builder: Builder) {
+    let name = format!("{} ({builder})", CASES[i].name);
+    let name = name.as_str();
+    let Some(world) = world_of(i, builder) else { return };
     let start = Instant::now();
-    let settings = BuildSettings::default();
+    let settings = settings(builder);
     let (nodes, depth) = check_accel(name, world, &settings);
-    check_deterministic(name, &world.scene, &settings);
+    // The SBVH of a million triangles takes tens of seconds per build on
+    // this machine: its determinism is checked on the smaller scenes (and
+    // in accel::sbvh's own tests).
+    let triangles = world.accel.stats().blas_triangles;
+    if builder == Builder::Binned || triangles < 500_000 {
+        check_deterministic(name, &world.scene, &settings);
+    }
     report(&format!(
         "invariants {name}: {} BLAS, {nodes} BLAS nodes, max depth {depth} (limit {}), TLAS {} nodes, SAH {:.2}, deterministic 1 vs 2 threads, {:.1?}",
         world.accel.blases.len(),
@@ -248,62 +263,36 @@ fn invariants_case(i: usize) {
     ));
 }
 
-#[test]
-fn oracle_default_scene() {
-    oracle_case(0);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn oracle_sponza() {
-    oracle_case(1);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn oracle_damaged_helmet() {
-    oracle_case(2);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn oracle_simple_instancing() {
-    oracle_case(3);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn oracle_negative_scale() {
-    oracle_case(4);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn oracle_metal_rough_spheres() {
-    oracle_case(5);
+/// One test per case and builder; all but the default scene need the shared
+/// scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
+macro_rules! cases {
+    ($($case:literal: $oracle:ident $invariants:ident $oracle_sbvh:ident $invariants_sbvh:ident;)*) => {$(
+        #[test]
+        fn $oracle() {
+            oracle_case($case, Builder::Binned);
+        }
+        #[test]
+        fn $invariants() {
+            invariants_case($case, Builder::Binned);
+        }
+        #[test]
+        fn $oracle_sbvh() {
+            oracle_case($case, Builder::Sbvh);
+        }
+        #[test]
+        fn $invariants_sbvh() {
+            invariants_case($case, Builder::Sbvh);
+        }
+    )*};
 }
 
-#[test]
-fn invariants_default_scene() {
-    invariants_case(0);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn invariants_sponza() {
-    invariants_case(1);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn invariants_damaged_helmet() {
-    invariants_case(2);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn invariants_simple_instancing() {
-    invariants_case(3);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn invariants_negative_scale() {
-    invariants_case(4);
-}
-/// Needs the shared scenes (a missing one fails the test; `RAYPACK_ALLOW_SKIP=1` skips it).
-#[test]
-fn invariants_metal_rough_spheres() {
-    invariants_case(5);
+cases! {
+    0: oracle_default_scene invariants_default_scene oracle_default_scene_sbvh invariants_default_scene_sbvh;
+    1: oracle_sponza invariants_sponza oracle_sponza_sbvh invariants_sponza_sbvh;
+    2: oracle_damaged_helmet invariants_damaged_helmet oracle_damaged_helmet_sbvh invariants_damaged_helmet_sbvh;
+    3: oracle_simple_instancing invariants_simple_instancing oracle_simple_instancing_sbvh
+        invariants_simple_instancing_sbvh;
+    4: oracle_negative_scale invariants_negative_scale oracle_negative_scale_sbvh invariants_negative_scale_sbvh;
+    5: oracle_metal_rough_spheres invariants_metal_rough_spheres oracle_metal_rough_spheres_sbvh
+        invariants_metal_rough_spheres_sbvh;
 }

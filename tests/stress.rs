@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use common::*;
 use raypack::accel::traverse::single;
 use raypack::accel::triangle::{intersect, RayPre};
-use raypack::accel::{BuildSettings, Hit, Ray};
+use raypack::accel::{BuildSettings, Builder, Hit, Ray};
 use raypack::geom::{is_degenerate, Aabb};
 use raypack::render::shade::{offset_origin, spawn_origin, surface};
 use raypack::render::{Mode, World};
@@ -700,6 +700,10 @@ fn bvh_invariants_on_random_inputs() {
         BuildSettings::quality(),
         BuildSettings { max_leaf_size: 1, ..BuildSettings::default() },
         BuildSettings { max_leaf_size: 64, bins: 3, ..BuildSettings::default() },
+        BuildSettings::default().with_builder(Builder::Binned),
+        BuildSettings::default().with_builder(Builder::Sbvh),
+        BuildSettings { max_leaf_size: 1, split_alpha: 0.0, ..BuildSettings::default().with_builder(Builder::Sbvh) },
+        BuildSettings { bins: 8, split_alpha: 0.0, ..BuildSettings::default().with_builder(Builder::Sbvh) },
     ]
     .into_iter()
     .enumerate()
@@ -737,7 +741,7 @@ fn bvh_invariants_on_random_inputs() {
     check_accel("20k instances", &w, &BuildSettings::default());
     check_deterministic("20k instances", &scene, &BuildSettings::default());
     report(&format!(
-        "invariants random inputs: {count} trees (5 settings x 11 sizes), TLAS of 20k instances, deterministic, {:.1?}",
+        "invariants random inputs: {count} trees (9 settings x 11 sizes), TLAS of 20k instances, deterministic, {:.1?}",
         start.elapsed()
     ));
 }

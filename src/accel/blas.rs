@@ -5,8 +5,9 @@ use std::time::Instant;
 
 use glam::{Vec2, Vec3};
 
-use super::build::{build, BuildSettings};
+use super::build::{build, BuildSettings, Builder};
 use super::bvh::{sah_cost, shape, validate, validate_stats, BvhStats, Node};
+use super::sbvh;
 use super::wide::{Bvh8, TriangleSoa};
 use crate::geom::{is_degenerate, Aabb};
 use crate::scene::{Material, Mesh, TextureRef};
@@ -27,11 +28,13 @@ pub struct Blas {
     pub nodes: Vec<Node>,
     /// The same tree collapsed to 8-wide nodes (single-ray traversal).
     pub wide: Bvh8,
-    /// Vertices of each triangle, in leaf order.
+    /// Vertices of each triangle, in leaf order (a triangle the SBVH split
+    /// appears once per leaf that references it).
     pub triangles: Vec<[Vec3; 3]>,
     /// The same, as coordinate arrays (single rays test a leaf's triangles in SIMD lanes).
     pub soa: TriangleSoa,
-    /// Mesh triangle index of each leaf-order triangle.
+    /// Mesh triangle index of each leaf-order triangle: what a hit reports
+    /// and the tie-break compares, the same for every reference of a triangle.
     pub primitive_ids: Vec<u32>,
     /// Alpha-test data of each leaf-order triangle (index into `alpha_tris`,
     /// `u32::MAX` for opaque), only for meshes with alpha-tested materials.
@@ -41,7 +44,8 @@ pub struct Blas {
 }
 
 impl Blas {
-    /// Builds over the non-degenerate triangles of `mesh`.
+    /// Builds over the non-degenerate triangles of `mesh` with the
+    /// settings' builder.
     pub fn build(mesh: &Mesh, materials: &[Material], settings: &BuildSettings) -> Blas {
         let start = Instant::now();
         let ids: Vec<u32> = (0..mesh.triangles.len() as u32)
@@ -50,11 +54,17 @@ impl Blas {
                 !is_degenerate(a, b, c)
             })
             .collect();
-        let bounds: Vec<Aabb> = ids.iter().map(|&i| Aabb::from_points(&mesh.triangle(i as usize))).collect();
-        let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
-        let built = build(&bounds, &centroids, settings);
+        let tris: Vec<[Vec3; 3]> = ids.iter().map(|&i| mesh.triangle(i as usize)).collect();
+        let built = match settings.builder {
+            Builder::Binned => {
+                let bounds: Vec<Aabb> = tris.iter().map(|t| Aabb::from_points(t)).collect();
+                let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
+                build(&bounds, &centroids, settings)
+            }
+            Builder::Sbvh => sbvh::build(&tris, settings).built,
+        };
         let primitive_ids: Vec<u32> = built.order.iter().map(|&o| ids[o as usize]).collect();
-        let triangles: Vec<[Vec3; 3]> = primitive_ids.iter().map(|&i| mesh.triangle(i as usize)).collect();
+        let triangles: Vec<[Vec3; 3]> = built.order.iter().map(|&o| tris[o as usize]).collect();
         let soa = TriangleSoa::new(&triangles);
         let (alpha_index, alpha_tris) = alpha_data(mesh, materials, &primitive_ids);
         let (depth, leaves) = shape(&built.nodes);
@@ -63,15 +73,19 @@ impl Blas {
             nodes: built.nodes.len(),
             leaves,
             depth,
+            primitives: ids.len(),
+            references: built.order.len(),
             sah_cost: sah_cost(&built.nodes, settings.costs),
             build_time: start.elapsed(),
         };
         Blas { nodes: built.nodes, wide, triangles, soa, primitive_ids, alpha_index, alpha_tris, stats }
     }
 
-    /// Checks the tree (`bvh::validate` over the stored triangles' boxes), its
-    /// collapsed wide form, the SoA copy (the same coordinates, bit for bit)
-    /// and the reported statistics.
+    /// Checks the tree (`bvh::validate` over the stored triangles' boxes; an
+    /// SBVH reference's leaf holds only its part of the triangle, so there
+    /// the triangle must instead be covered by its references' leaf boxes,
+    /// see `covers_its_triangles`), its collapsed wide form, the SoA copy
+    /// (the same coordinates, bit for bit) and the reported statistics.
     pub fn validate(&self, settings: &BuildSettings) -> Result<(), String> {
         let n = self.triangles.len();
         if self.primitive_ids.len() != n {
@@ -85,9 +99,63 @@ impl Blas {
                 return Err(format!("SoA coordinate array {k} differs from the triangles"));
             }
         }
-        validate(&self.nodes, n, settings.max_leaf(), |i| Aabb::from_points(&self.triangles[i]))?;
+        let split = settings.builder == Builder::Sbvh;
+        // Every box contains the empty box: no containment test for split references.
+        validate(&self.nodes, n, settings.max_leaf(), |i| {
+            if split {
+                Aabb::EMPTY
+            } else {
+                Aabb::from_points(&self.triangles[i])
+            }
+        })?;
+        self.covers_its_triangles()?;
         self.wide.validate(n).map_err(|e| format!("wide tree: {e}"))?;
+        if self.stats.references != n {
+            return Err(format!("stats say {} references, the leaves hold {n}", self.stats.references));
+        }
         validate_stats(&self.nodes, &self.stats, settings.costs)
+    }
+
+    /// Every leaf box of a reference meets its triangle's box, and every point
+    /// of a triangle lies in the leaf box of one of its references (checked
+    /// at a grid of barycentric points, vertices and edges included, allowing
+    /// for the rounding of the sample point itself). With spatial splits the
+    /// references each hold a part of a triangle; together they must hold
+    /// all of it, which is what traversal relies on.
+    pub fn covers_its_triangles(&self) -> Result<(), String> {
+        let mut boxes: std::collections::HashMap<u32, Vec<Aabb>> = std::collections::HashMap::new();
+        let mut stack = if self.nodes.is_empty() { vec![] } else { vec![0usize] };
+        while let Some(i) = stack.pop() {
+            let n = &self.nodes[i];
+            if !n.is_leaf() {
+                stack.extend([n.left_first as usize, n.left_first as usize + 1]);
+                continue;
+            }
+            let b = n.bounds();
+            for slot in n.left_first as usize..(n.left_first + n.count) as usize {
+                let (t, p) = (&self.triangles[slot], self.primitive_ids[slot]);
+                let tb = Aabb::from_points(t);
+                if (Aabb { min: tb.min.max(b.min), max: tb.max.min(b.max) }).is_empty() {
+                    return Err(format!("leaf {i} {b:?} misses its triangle {p}"));
+                }
+                boxes.entry(p).or_default().push(b);
+            }
+        }
+        const STEPS: usize = 6;
+        for (t, &p) in self.triangles.iter().zip(&self.primitive_ids) {
+            let Some(leaves) = boxes.remove(&p) else { continue };
+            let e = t[0].abs().max(t[1].abs()).max(t[2].abs()) * (4.0 * f32::EPSILON);
+            for i in 0..=STEPS {
+                for j in 0..=STEPS - i {
+                    let (u, v) = (i as f32 / STEPS as f32, j as f32 / STEPS as f32);
+                    let x = t[0] * (1.0 - u - v) + t[1] * u + t[2] * v;
+                    if !leaves.iter().any(|b| (b.min - e).cmple(x).all() && (b.max + e).cmpge(x).all()) {
+                        return Err(format!("point {x} of triangle {p} is in none of its {} leaves", leaves.len()));
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     pub fn bounds(&self) -> Aabb {

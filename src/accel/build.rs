@@ -1,6 +1,7 @@
 //! Top-down binned SAH builder (Wald 2007, "On fast Construction of
 //! SAH-based Bounding Volume Hierarchies"), used for both BLAS (over
-//! triangles) and TLAS (over instances).
+//! triangles) and TLAS (over instances); the builder settings, including
+//! the choice of the spatial-split builder for BLASes (`sbvh`).
 //!
 //! Primitives are binned by centroid along each axis; the split with the
 //! lowest SAH cost wins; a node becomes a leaf when no split is cheaper than
@@ -13,9 +14,49 @@ use glam::Vec3;
 use super::bvh::{Node, SahCosts};
 use crate::geom::Aabb;
 
+/// Which builder makes the BLASes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Builder {
+    /// Binned SAH over triangle centroids (this module): fast to build.
+    #[default]
+    Binned,
+    /// Spatial-split BVH (`sbvh`): object and spatial splits, triangles may
+    /// be referenced by several leaves; slower to build, cheaper to trace.
+    Sbvh,
+}
+
+impl Builder {
+    pub const ALL: [Builder; 2] = [Builder::Binned, Builder::Sbvh];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Builder::Binned => "binned",
+            Builder::Sbvh => "sbvh",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Builder> {
+        Builder::ALL.into_iter().find(|b| b.name() == s)
+    }
+}
+
+impl std::fmt::Display for Builder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Builder parameters; presets as named constructors.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BuildSettings {
+    /// The BLAS builder (the TLAS is always built over whole instances).
+    pub builder: Builder,
+    /// SBVH: spatial splits are tried only where the two children of the
+    /// best object split overlap by more than this fraction of the root's
+    /// surface area (Stich et al. 2009's alpha; 0 tries them everywhere,
+    /// 1 never).
+    pub split_alpha: f32,
     /// Bins per axis, 8..=32.
     pub bins: usize,
     /// Leaves never hold more primitives than this (forced split); at most
@@ -26,7 +67,13 @@ pub struct BuildSettings {
 
 impl Default for BuildSettings {
     fn default() -> Self {
-        BuildSettings { bins: 16, max_leaf_size: 16, costs: SahCosts::default() }
+        BuildSettings {
+            builder: Builder::default(),
+            split_alpha: DEFAULT_SPLIT_ALPHA,
+            bins: 16,
+            max_leaf_size: 16,
+            costs: SahCosts::default(),
+        }
     }
 }
 
@@ -41,20 +88,27 @@ impl BuildSettings {
         BuildSettings { bins: 32, ..Default::default() }
     }
 
+    /// The same settings with another BLAS builder.
+    pub fn with_builder(self, builder: Builder) -> Self {
+        BuildSettings { builder, ..self }
+    }
+
     /// The leaf size the builder honours (`max_leaf_size` clamped to what a
     /// wide leaf can hold).
     pub fn max_leaf(&self) -> usize {
         self.max_leaf_size.clamp(1, super::wide::MAX_LEAF as usize)
     }
 
-    fn bins(&self) -> usize {
+    pub(super) fn bins(&self) -> usize {
         self.bins.clamp(2, MAX_BINS)
     }
 }
 
-const MAX_BINS: usize = 32;
+/// Stich et al. 2009 suggest 1e-5: spatial splits only where they can pay.
+pub const DEFAULT_SPLIT_ALPHA: f32 = 1e-5;
+pub(super) const MAX_BINS: usize = 32;
 /// Subtrees with more primitives than this are split off to other threads.
-const PARALLEL_THRESHOLD: usize = 8 * 1024;
+pub(super) const PARALLEL_THRESHOLD: usize = 8 * 1024;
 /// Below this depth the SAH decides; deeper nodes (pathological inputs such
 /// as exponentially spaced geometry) are split at the median, which bounds
 /// the depth by `SAH_DEPTH_LIMIT + log2(n)` and so the traversal stacks.
@@ -88,17 +142,9 @@ struct Ctx<'a> {
 }
 
 #[derive(Clone, Copy)]
-struct Bin {
-    bounds: Aabb,
-    count: usize,
-}
-
-/// Where to split a node.
-enum Split {
-    /// Centroid bin boundary on `axis`: primitives in bins `< bin` go left.
-    Bins { axis: usize, bin: usize, cmin: f32, scale: f32 },
-    /// Half the primitives each way (all centroids coincide).
-    Median,
+pub(super) struct Bin {
+    pub bounds: Aabb,
+    pub count: usize,
 }
 
 impl Ctx<'_> {
@@ -181,76 +227,101 @@ impl Ctx<'_> {
         }
         let costs = self.settings.costs;
         let leaf_cost = costs.intersection * n as f32 * bounds.half_area();
-        let split = match self.best_bin_split(prims, cbounds) {
-            Some((split_cost, split)) => {
-                let split_cost = costs.traversal * bounds.half_area() + costs.intersection * split_cost;
+        let bins = self.settings.bins();
+        let prim = |i: usize| (self.bounds[prims[i] as usize], self.centroids[prims[i] as usize]);
+        let mid = match best_object_split(n, prim, cbounds, bins) {
+            Some(split) => {
+                let split_cost = costs.traversal * bounds.half_area() + costs.intersection * split.cost;
                 if split_cost >= leaf_cost && n <= self.settings.max_leaf() {
                     return None;
                 }
-                split
+                partition(prims, |p| split.goes_left(self.centroids[p as usize], bins))
             }
             None if n <= self.settings.max_leaf() => return None,
-            None => Split::Median,
-        };
-        let mid = match split {
-            Split::Bins { axis, bin, cmin, scale } => {
-                let bins = self.settings.bins();
-                partition(prims, |p| bin_of(self.centroids[p as usize][axis], cmin, scale, bins) < bin)
-            }
-            Split::Median => n / 2,
+            // All centroids coincide: half the primitives each way.
+            None => n / 2,
         };
         // A split that puts everything on one side cannot happen for a bin
         // boundary chosen between non-empty bins; guard anyway.
         Some(if mid == 0 || mid == n { n / 2 } else { mid })
     }
+}
 
-    /// The cheapest bin boundary as (sum of A * N over both sides, split),
-    /// or None when every centroid coincides.
-    fn best_bin_split(&self, prims: &[u32], cbounds: &Aabb) -> Option<(f32, Split)> {
-        let bins = self.settings.bins();
-        let extent = cbounds.diagonal();
-        let mut best: Option<(f32, Split)> = None;
-        for axis in 0..3 {
-            if !(extent[axis] > 0.0) {
-                continue;
-            }
-            let cmin = cbounds.min[axis];
-            let scale = bins as f32 / extent[axis];
-            let mut bin = [Bin { bounds: Aabb::EMPTY, count: 0 }; MAX_BINS];
-            for &p in prims {
-                let b = &mut bin[bin_of(self.centroids[p as usize][axis], cmin, scale, bins)];
-                b.count += 1;
-                b.bounds = b.bounds.union(&self.bounds[p as usize]);
-            }
-            // Sweep from the right to get suffix areas, then from the left.
-            let mut right_cost = [0f32; MAX_BINS];
-            let mut acc = Aabb::EMPTY;
-            let mut count = 0;
-            for i in (1..bins).rev() {
-                acc = acc.union(&bin[i].bounds);
-                count += bin[i].count;
-                right_cost[i] = acc.half_area() * count as f32;
-            }
-            let mut acc = Aabb::EMPTY;
-            let mut count = 0;
-            for i in 1..bins {
-                acc = acc.union(&bin[i - 1].bounds);
-                count += bin[i - 1].count;
-                if count == 0 || count == prims.len() {
-                    continue;
-                }
-                let cost = acc.half_area() * count as f32 + right_cost[i];
-                if best.as_ref().is_none_or(|(c, _)| cost < *c) {
-                    best = Some((cost, Split::Bins { axis, bin: i, cmin, scale }));
-                }
-            }
-        }
-        best
+/// The best centroid-binned object split of a node.
+pub(super) struct ObjectSplit {
+    /// Sum of area times count over both sides.
+    pub cost: f32,
+    pub axis: usize,
+    /// Primitives in bins `< bin` go left.
+    pub bin: usize,
+    pub cmin: f32,
+    pub scale: f32,
+    /// Bounds of the two sides.
+    pub left: Aabb,
+    pub right: Aabb,
+}
+
+impl ObjectSplit {
+    /// Whether a primitive with centroid `c` goes left.
+    #[inline]
+    pub fn goes_left(&self, c: Vec3, bins: usize) -> bool {
+        bin_of(c[self.axis], self.cmin, self.scale, bins) < self.bin
     }
 }
 
+/// The cheapest bin boundary over `n` primitives (`prim(i)` gives the
+/// bounds and centroid of the i-th), or None when every centroid coincides.
+pub(super) fn best_object_split(
+    n: usize,
+    prim: impl Fn(usize) -> (Aabb, Vec3),
+    cbounds: &Aabb,
+    bins: usize,
+) -> Option<ObjectSplit> {
+    let extent = cbounds.diagonal();
+    let mut best: Option<ObjectSplit> = None;
+    for axis in 0..3 {
+        if !(extent[axis] > 0.0) {
+            continue;
+        }
+        let cmin = cbounds.min[axis];
+        let scale = bins as f32 / extent[axis];
+        let mut bin = [Bin { bounds: Aabb::EMPTY, count: 0 }; MAX_BINS];
+        for i in 0..n {
+            let (b, c) = prim(i);
+            let slot = &mut bin[bin_of(c[axis], cmin, scale, bins)];
+            slot.count += 1;
+            slot.bounds = slot.bounds.union(&b);
+        }
+        // Sweep from the right to get suffix areas, then from the left.
+        let mut right_bounds = [Aabb::EMPTY; MAX_BINS];
+        let mut right_cost = [0f32; MAX_BINS];
+        let mut acc = Aabb::EMPTY;
+        let mut count = 0;
+        for i in (1..bins).rev() {
+            acc = acc.union(&bin[i].bounds);
+            count += bin[i].count;
+            right_bounds[i] = acc;
+            right_cost[i] = acc.half_area() * count as f32;
+        }
+        let mut acc = Aabb::EMPTY;
+        let mut count = 0;
+        for i in 1..bins {
+            acc = acc.union(&bin[i - 1].bounds);
+            count += bin[i - 1].count;
+            if count == 0 || count == n {
+                continue;
+            }
+            let cost = acc.half_area() * count as f32 + right_cost[i];
+            if best.as_ref().is_none_or(|b| cost < b.cost) {
+                best = Some(ObjectSplit { cost, axis, bin: i, cmin, scale, left: acc, right: right_bounds[i] });
+            }
+        }
+    }
+    best
+}
+
 #[inline]
-fn bin_of(c: f32, cmin: f32, scale: f32, bins: usize) -> usize {
+pub(super) fn bin_of(c: f32, cmin: f32, scale: f32, bins: usize) -> usize {
     (((c - cmin) * scale) as usize).min(bins - 1)
 }
 

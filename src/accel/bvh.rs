@@ -44,6 +44,11 @@ pub struct BvhStats {
     pub leaves: usize,
     /// Longest root-to-leaf path, counted in nodes (a lone leaf: 1).
     pub depth: usize,
+    /// Primitives the tree is over.
+    pub primitives: usize,
+    /// Primitive references in its leaves: more than `primitives` where
+    /// spatial splits put a primitive in several leaves.
+    pub references: usize,
     /// SAH cost, with node areas relative to the root's (see `sah_cost`).
     pub sah_cost: f32,
     pub build_time: Duration,

@@ -6,6 +6,7 @@ pub mod blas;
 pub mod build;
 pub mod bvh;
 pub mod ray;
+pub mod sbvh;
 pub mod tlas;
 pub mod traverse;
 pub mod triangle;
@@ -16,7 +17,7 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 
 pub use blas::Blas;
-pub use build::BuildSettings;
+pub use build::{BuildSettings, Builder};
 pub use bvh::{BvhStats, Node};
 pub use ray::{Hit, Ray, RayCost};
 pub use tlas::{AccelInstance, Tlas};
@@ -41,6 +42,8 @@ pub struct Accel {
     pub textures: Vec<Texture>,
     /// Wall time of building all BLASes (in parallel).
     pub blas_build_time: Duration,
+    /// What the BVHs were built with.
+    pub settings: BuildSettings,
 }
 
 /// Totals for reports.
@@ -50,6 +53,10 @@ pub struct AccelStats {
     pub blas_nodes: usize,
     pub blas_leaves: usize,
     pub blas_max_depth: usize,
+    /// Triangles in the BLASes, and their references in leaves (more where
+    /// the SBVH split triangles: references / triangles is the duplication).
+    pub blas_triangles: usize,
+    pub blas_references: usize,
     /// Triangle-weighted mean of the BLAS SAH costs.
     pub blas_sah_cost: f32,
     pub blas_build_time: Duration,
@@ -93,6 +100,7 @@ impl Accel {
             tlas_depth_scale,
             textures: scene.textures.clone(),
             blas_build_time,
+            settings: *settings,
         }
     }
 
@@ -125,13 +133,15 @@ impl Accel {
     }
 
     pub fn stats(&self) -> AccelStats {
-        let tris: usize = self.blases.iter().map(|b| b.triangles.len()).sum();
-        let weighted: f64 = self.blases.iter().map(|b| b.stats.sah_cost as f64 * b.triangles.len() as f64).sum();
+        let tris: usize = self.blases.iter().map(|b| b.stats.primitives).sum();
+        let weighted: f64 = self.blases.iter().map(|b| b.stats.sah_cost as f64 * b.stats.primitives as f64).sum();
         AccelStats {
             blas_count: self.blases.len(),
             blas_nodes: self.blases.iter().map(|b| b.stats.nodes).sum(),
             blas_leaves: self.blases.iter().map(|b| b.stats.leaves).sum(),
             blas_max_depth: self.blases.iter().map(|b| b.stats.depth).max().unwrap_or(0),
+            blas_triangles: tris,
+            blas_references: self.blases.iter().map(|b| b.stats.references).sum(),
             blas_sah_cost: if tris == 0 { 0.0 } else { (weighted / tris as f64) as f32 },
             blas_build_time: self.blas_build_time,
             tlas: self.tlas.stats.clone(),

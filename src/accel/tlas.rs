@@ -153,6 +153,8 @@ impl Tlas {
             nodes: built.nodes.len(),
             leaves,
             depth,
+            primitives: ids.len(),
+            references: ids.len(),
             sah_cost: sah_cost(&built.nodes, settings.costs),
             build_time: start.elapsed(),
         };

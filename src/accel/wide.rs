@@ -1,5 +1,5 @@
 //! The 8-wide BVH that single-ray traversal walks: collapsed once from the
-//! binary tree a builder made (binned SAH today), so its boxes are the
+//! binary tree a builder made (binned SAH or SBVH), so its boxes are the
 //! binary tree's boxes and its leaves the binary tree's leaves.
 //!
 //! A node holds up to eight children, their boxes stored as structure of

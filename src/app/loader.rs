@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use raypack::accel::BuildSettings;
 use raypack::render::World;
-use raypack::scene::{self, LoadOptions};
+use raypack::scene::{self, LoadOptions, Scene};
 
 use raypack::panic::panic_message;
 
@@ -23,6 +23,9 @@ use raypack::panic::panic_message;
 pub struct Loaded {
     pub path: PathBuf,
     pub world: World,
+    /// The scene already shown, rebuilt with other BVH settings
+    /// (`Loader::rebuild`): the view stays where it is.
+    pub rebuilt: bool,
     /// Import plus BVH build.
     pub elapsed: Duration,
 }
@@ -103,32 +106,53 @@ impl Loader {
 
     /// Loads `path` on a new thread, superseding any load in progress.
     pub fn start(&mut self, path: PathBuf, build: BuildSettings) {
+        log::info!("loading {} ...", path.display());
+        let label = path.clone();
+        self.spawn(label, false, move |stage| {
+            let progress = stage.clone();
+            let options =
+                LoadOptions { progress: Some(Arc::new(move |s: &str| progress(s))), ..LoadOptions::default() };
+            // The failure names the file itself; keep only the reason.
+            let scene = scene::load(&path, &options).map_err(|e| e.reason)?;
+            stage(&format!("building BVH ({} triangles)", scene.instanced_triangle_count()));
+            Ok(World::new(scene, &build))
+        });
+    }
+
+    /// Rebuilds the BVHs of `scene` (the one shown, named `label`) with
+    /// `build` on a new thread, superseding any load in progress.
+    pub fn rebuild(&mut self, label: PathBuf, scene: Scene, build: BuildSettings) {
+        log::info!("rebuilding {} with the {} builder ...", label.display(), build.builder);
+        self.spawn(label, true, move |stage| {
+            stage(&format!("building BVH ({}, {} triangles)", build.builder, scene.instanced_triangle_count()));
+            Ok(World::new(scene, &build))
+        });
+    }
+
+    /// Runs `job` on a thread of its own, reporting its stages and result
+    /// as the newest generation.
+    fn spawn(
+        &mut self,
+        path: PathBuf,
+        rebuilt: bool,
+        job: impl FnOnce(Arc<dyn Fn(&str) + Send + Sync>) -> Result<World, String> + Send + 'static,
+    ) {
         self.generation += 1;
         let generation = self.generation;
-        log::info!("loading {} ...", path.display());
         self.status = Some(LoadStatus { path: path.clone(), stage: "starting".into(), started: Instant::now() });
         let (tx, wake) = (self.tx.clone(), self.wake.clone());
-        let stage = {
+        let stage: Arc<dyn Fn(&str) + Send + Sync> = {
             let (tx, wake) = (tx.clone(), wake.clone());
-            move |s: &str| {
+            Arc::new(move |s: &str| {
                 let _ = tx.send(Event::Stage(generation, s.to_string()));
                 wake();
-            }
+            })
         };
         let spawned = std::thread::Builder::new().name("raypack-loader".into()).spawn(move || {
             let started = Instant::now();
-            let stage = Arc::new(stage);
-            let result = catch_unwind(AssertUnwindSafe(|| {
-                let progress = stage.clone();
-                let options =
-                    LoadOptions { progress: Some(Arc::new(move |s: &str| progress(s))), ..LoadOptions::default() };
-                // The failure names the file itself; keep only the reason.
-                let scene = scene::load(&path, &options).map_err(|e| e.reason)?;
-                stage(&format!("building BVH ({} triangles)", scene.instanced_triangle_count()));
-                Ok(World::new(scene, &build))
-            }));
+            let result = catch_unwind(AssertUnwindSafe(|| job(stage)));
             let result = match result {
-                Ok(Ok(world)) => Ok(Box::new(Loaded { path, world, elapsed: started.elapsed() })),
+                Ok(Ok(world)) => Ok(Box::new(Loaded { path, world, rebuilt, elapsed: started.elapsed() })),
                 Ok(Err(message)) => Err(LoadFailure { path, message }),
                 Err(panic) => {
                     let message = format!("the importer panicked: {}", panic_message(panic.as_ref()));
@@ -197,6 +221,33 @@ mod tests {
         std::fs::remove_dir_all(dir).unwrap();
     }
 
+    fn wait(loader: &mut Loader) -> Result<Box<Loaded>, LoadFailure> {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Some(r) = loader.poll() {
+                return r;
+            }
+            assert!(Instant::now() < deadline, "load did not finish");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    #[test]
+    fn a_rebuild_builds_the_same_scene_with_the_new_builder() {
+        use raypack::accel::Builder;
+        let mut loader = Loader::new(Arc::new(|| {}));
+        let scene = raypack::scene::procedural::default_scene();
+        let triangles = scene.instanced_triangle_count();
+        let build = BuildSettings::default().with_builder(Builder::Sbvh);
+        loader.rebuild(PathBuf::from("default"), scene, build);
+        assert!(loader.status().is_some_and(|s| s.path == Path::new("default")));
+        let loaded = wait(&mut loader).unwrap_or_else(|f| panic!("{}", f.message));
+        assert!(loaded.rebuilt);
+        assert_eq!(loaded.world.accel.settings.builder, Builder::Sbvh);
+        assert_eq!(loaded.world.scene.instanced_triangle_count(), triangles);
+        assert!(loader.status().is_none());
+    }
+
     #[test]
     fn a_broken_gltf_fails_on_the_loader_thread_without_panicking() {
         let dir = temp_dir("broken");
@@ -205,14 +256,7 @@ mod tests {
         let mut loader = Loader::new(Arc::new(|| {}));
         loader.start(broken.clone(), BuildSettings::default());
         assert!(loader.status().is_some());
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let result = loop {
-            if let Some(r) = loader.poll() {
-                break r;
-            }
-            assert!(Instant::now() < deadline, "load did not finish");
-            std::thread::sleep(Duration::from_millis(5));
-        };
+        let result = wait(&mut loader);
         let failure = result.err().expect("a broken file must fail");
         assert_eq!(failure.path, broken);
         assert!(!failure.message.is_empty());

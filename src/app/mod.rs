@@ -50,6 +50,9 @@ pub struct ViewArgs {
     /// Window height in logical pixels (overrides the config).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=16384))]
     pub height: Option<u32>,
+    /// BLAS builder (overrides the config key `bvh.builder`).
+    #[arg(long, value_enum)]
+    pub builder: Option<raypack::accel::Builder>,
     /// A TOML file overriding config/default.toml (any subset of its keys).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -67,7 +70,7 @@ pub struct ViewArgs {
 /// Runs `raypack view`: merges defaults, the config file and the command line, then opens the viewer.
 pub fn run_cli(args: ViewArgs) -> anyhow::Result<()> {
     let mut config = Config::load(args.config.as_deref())?;
-    config.apply(&CliOverrides { width: args.width, height: args.height });
+    config.apply(&CliOverrides { width: args.width, height: args.height, builder: args.builder });
     let scene = raypack::scene::scene_file(args.scene.as_deref()).map(Path::to_path_buf);
     let report = args.report.as_deref().map(raypack::bench::error::load_report).transpose()?;
     run(ViewOptions { scene, config, frames: args.frames, screenshot: args.screenshot, report })

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use egui::{Color32, RichText, Ui};
 
-use raypack::accel::AccelStats;
+use raypack::accel::{AccelStats, Builder};
 use raypack::config::{Action, KeyBindings, LightConfig, Upscale, ViewConfig};
 use raypack::render::{Breakdown, DebugView, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World};
 
@@ -35,6 +35,8 @@ pub enum Command {
     SelectCamera(usize),
     /// Copy the camera as `--eye/--target/--up/--fov` options.
     CopyCamera,
+    /// Rebuild the scene's BLASes with this builder (in the background).
+    Rebuild(Builder),
     Quit,
 }
 
@@ -234,7 +236,7 @@ impl Overlay {
                     egui::CollapsingHeader::new("Rendering").show(ui, |ui| rendering(ui, controls, facts));
                     egui::CollapsingHeader::new("Camera")
                         .show(ui, |ui| camera(ui, facts, self.copied.as_deref(), &mut commands));
-                    egui::CollapsingHeader::new("Scene").show(ui, |ui| scene(ui, facts));
+                    egui::CollapsingHeader::new("Scene").show(ui, |ui| scene(ui, facts, &mut commands));
                     egui::CollapsingHeader::new("Keys").show(ui, |ui| keys(ui, facts.keys));
                 });
             if let Some(r) = &self.report {
@@ -526,7 +528,7 @@ fn camera(ui: &mut Ui, facts: &Facts<'_>, copied: Option<&str>, commands: &mut V
     }
 }
 
-fn scene(ui: &mut Ui, facts: &Facts<'_>) {
+fn scene(ui: &mut Ui, facts: &Facts<'_>, commands: &mut Vec<Command>) {
     let s = &facts.world.scene;
     let a = facts.accel;
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
@@ -534,6 +536,17 @@ fn scene(ui: &mut Ui, facts: &Facts<'_>) {
     if let Some(p) = facts.scene_path {
         ui.weak(p.display().to_string());
     }
+    let shown = facts.world.accel.settings.builder;
+    egui::ComboBox::from_label("BLAS builder (rebuilds in the background)").selected_text(shown.name()).show_ui(
+        ui,
+        |ui| {
+            for b in Builder::ALL {
+                if ui.selectable_label(b == shown, b.name()).clicked() && b != shown {
+                    commands.push(Command::Rebuild(b));
+                }
+            }
+        },
+    );
     egui::Grid::new("scene facts").num_columns(2).striped(true).show(ui, |ui| {
         let mut row = |k: &str, v: String| {
             ui.label(k);
@@ -552,8 +565,14 @@ fn scene(ui: &mut Ui, facts: &Facts<'_>) {
         row(
             "BLAS",
             format!(
-                "{} trees, {} nodes, {} leaves, depth {}, SAH {:.2}",
-                a.blas_count, a.blas_nodes, a.blas_leaves, a.blas_max_depth, a.blas_sah_cost
+                "{}: {} trees, {} nodes, {} leaves, depth {}, SAH {:.2}, references x{:.3}",
+                shown,
+                a.blas_count,
+                a.blas_nodes,
+                a.blas_leaves,
+                a.blas_max_depth,
+                a.blas_sah_cost,
+                a.blas_references as f64 / a.blas_triangles.max(1) as f64
             ),
         );
         row(

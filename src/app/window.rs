@@ -24,7 +24,7 @@ use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoopProxy};
 use winit::keyboard::PhysicalKey;
 use winit::window::{Window, WindowId};
 
-use raypack::accel::{AccelStats, BuildSettings};
+use raypack::accel::AccelStats;
 use raypack::config::{Action, Config, LightConfig};
 use raypack::render::{DebugView, Frame, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
 use raypack::scene::{Camera, Light, Scene, HEADLIGHT_NAME};
@@ -157,7 +157,7 @@ impl App {
         overlay.report = report;
 
         let started = Instant::now();
-        let world = World::new(raypack::scene::procedural::default_scene(), &BuildSettings::default());
+        let world = World::new(raypack::scene::procedural::default_scene(), &config.bvh.settings());
         log::info!(
             "default scene ready: {} triangles, built in {:.0} ms",
             world.scene.instanced_triangle_count(),
@@ -166,7 +166,7 @@ impl App {
         let current = Current::new(world, 1, None, &config.lights);
         if let Some(path) = scene {
             match loader::check_path(&path) {
-                Ok(()) => loader.start(path, BuildSettings::default()),
+                Ok(()) => loader.start(path, config.bvh.settings()),
                 Err(e) => {
                     log::error!("cannot load {}: {e}", path.display());
                     overlay.notify(Level::Error, e);
@@ -488,11 +488,19 @@ impl App {
                     s.cameras.len(),
                     loaded.elapsed.as_secs_f64() * 1e3
                 );
+                self.next_id += 1;
+                if loaded.rebuilt {
+                    // Same scene, new BVH: the view and the camera stay.
+                    let (path, camera_index) = (self.current.path.clone(), self.current.camera_index);
+                    self.current = Current::new(loaded.world, self.next_id, path, &self.controls.lights);
+                    self.current.camera_index = camera_index;
+                    self.request_redraw();
+                    return;
+                }
                 for w in &s.warnings {
                     log::warn!("{name}: {w}");
                     self.overlay.notify(Level::Warning, format!("{name}: {w}"));
                 }
-                self.next_id += 1;
                 self.current = Current::new(loaded.world, self.next_id, Some(loaded.path), &self.controls.lights);
                 self.fly = FlyCamera::new(self.current.start_camera(), self.current.diagonal, &self.config.camera);
                 self.shown = None;
@@ -522,7 +530,7 @@ impl App {
     /// Starts loading the one path in `paths`, or reports why not.
     fn open(&mut self, paths: &[PathBuf]) {
         match loader::check_drop(paths) {
-            Ok(path) => self.loader.start(path, BuildSettings::default()),
+            Ok(path) => self.loader.start(path, self.config.bvh.settings()),
             Err(e) => {
                 log::error!("cannot load the dropped file: {e}; keeping the current scene");
                 self.overlay.notify(Level::Error, e);
@@ -737,6 +745,14 @@ impl App {
                     g.window.request_redraw();
                 }
                 self.overlay.copied = Some(text);
+            }
+            Command::Rebuild(builder) => {
+                self.config.bvh.builder = builder;
+                let mut scene = self.current.world.scene.clone();
+                // The loaded lights: the light controls are applied again on arrival.
+                scene.lights = self.current.base_lights.clone();
+                let label = self.current.path.clone().unwrap_or_else(|| PathBuf::from("default"));
+                self.loader.rebuild(label, scene, self.config.bvh.settings());
             }
             Command::Quit => self.quit(event_loop),
         }

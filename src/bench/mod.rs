@@ -17,6 +17,7 @@
 //! = 0`, `mirror_roughness_max = 1`), one bounce; primary and shadow rays
 //! do not depend on that. Diffuse rays: see [`diffuse`].
 
+pub mod builders;
 pub mod diffuse;
 #[cfg(feature = "embree")]
 pub mod embree;
@@ -29,7 +30,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
-use crate::accel::{Accel, BuildSettings, Hit, Ray};
+use crate::accel::{Accel, Hit, Ray};
 use crate::render::tiles::{record_rays, RaySet};
 use crate::render::{Mode, RayKind, RayOrder, RenderSettings, World};
 use crate::scene::{AlphaMode, Camera, Scene};
@@ -493,6 +494,53 @@ pub struct BuildTime {
     pub builds: usize,
 }
 
+/// The BVH a scene was timed with: one per `--builder`.
+#[derive(Clone, Debug, Serialize)]
+pub struct TreeReport {
+    pub scene: String,
+    pub builder: String,
+    /// Triangle-weighted mean BLAS SAH cost (`AccelStats::blas_sah_cost`).
+    pub sah_cost: f32,
+    /// Binary BLAS nodes, all meshes.
+    pub nodes: usize,
+    pub triangles: usize,
+    /// Triangle references in leaves (`references / triangles`: the SBVH's duplication).
+    pub references: usize,
+    /// Wall time of `Accel::build` (BLASes and TLAS).
+    pub build_ms: f64,
+}
+
+impl TreeReport {
+    pub fn new(scene: &str, world: &crate::render::World) -> TreeReport {
+        let a = world.accel.stats();
+        TreeReport {
+            scene: scene.to_string(),
+            builder: world.accel.settings.builder.to_string(),
+            sah_cost: a.blas_sah_cost,
+            nodes: a.blas_nodes,
+            triangles: a.blas_triangles,
+            references: a.blas_references,
+            build_ms: world.build_time.as_secs_f64() * 1e3,
+        }
+    }
+}
+
+impl std::fmt::Display for TreeReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "BVH {}: SAH cost {:.2}, {} nodes, {} references to {} triangles (x{:.3}), build {:.0} ms",
+            self.builder,
+            self.sah_cost,
+            self.nodes,
+            self.references,
+            self.triangles,
+            self.references as f64 / self.triangles.max(1) as f64,
+            self.build_ms
+        )
+    }
+}
+
 /// Everything one `raypack bench` run measured, for `--json`.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Report {
@@ -503,6 +551,7 @@ pub struct Report {
     pub ratios: Vec<Ratio>,
     pub agreement: Vec<Agreement>,
     pub builds: Vec<BuildTime>,
+    pub trees: Vec<TreeReport>,
 }
 
 /// (key, value) pairs as a JSON object, in order.
@@ -700,11 +749,12 @@ pub fn time_builds(world: &World, threads: &[usize], reps: usize, rival: &dyn Ri
         for _ in 0..reps.max(1) {
             let (blas, total) = pool.install(|| {
                 let start = Instant::now();
-                let accel = Accel::build(&world.scene, &BuildSettings::default());
+                let accel = Accel::build(&world.scene, &world.accel.settings);
                 (accel.blas_build_time, start.elapsed())
             });
-            add("raypack BLAS".into(), blas);
-            add("raypack BLAS+TLAS".into(), total);
+            let builder = world.accel.settings.builder;
+            add(format!("raypack BLAS ({builder})"), blas);
+            add(format!("raypack BLAS+TLAS ({builder})"), total);
             for (what, d) in rival.time_builds(world, n) {
                 add(what, d);
             }
@@ -830,6 +880,7 @@ pub fn build_table(b: &[BuildTime]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::accel::BuildSettings;
     use crate::scene::procedural::default_scene;
 
     #[test]

@@ -7,11 +7,11 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use glam::Vec3;
 
-use raypack::accel::BuildSettings;
+use raypack::accel::{BuildSettings, Builder};
 use raypack::bench::error::{self as error_bench, ErrorOptions};
 use raypack::bench::{self, BenchConfig, Kind, Report, Rival, Variant};
 use raypack::render::{Mode, RayOrder, World};
-use raypack::scene::{Camera, Light, LightKind};
+use raypack::scene::{Camera, Light, LightKind, Scene};
 use raypack::simd::Level;
 
 /// What `raypack bench --help` says about Embree.
@@ -91,6 +91,17 @@ pub struct BenchArgs {
     /// Allow buffer and image URIs outside the scene's folder.
     #[arg(long)]
     pub allow_outside_uris: bool,
+    /// BLAS builders to compare (default: binned and sbvh): each scene is
+    /// built and timed once per builder, its rows named `scene [builder]`.
+    #[arg(long = "builder", value_enum, value_delimiter = ',')]
+    pub builders: Vec<Builder>,
+    /// Time raypack with BLASes from this builder as the rival instead of
+    /// Embree: passes interleaved, ratios and agreement against it.
+    #[arg(long, value_enum)]
+    pub versus_builder: Option<Builder>,
+    /// SBVH spatial-split threshold (see `raypack stats --help`).
+    #[arg(long, default_value_t = raypack::accel::build::DEFAULT_SPLIT_ALPHA, value_parser = super::parse_unit)]
+    pub split_alpha: f32,
     /// Run time against error instead: sweep every renderer knob one at a
     /// time, compare each image with an f64 reference image (FLIP, PSNR)
     /// and its rays with the f64 reference, and write --report DIR
@@ -120,9 +131,12 @@ impl BenchArgs {
     }
 }
 
-/// Embree on `world` as the rival, when built in and wanted.
+/// raypack with another builder, or Embree on `world`, as the rival, when wanted.
 #[cfg(feature = "embree")]
 fn rival(args: &BenchArgs, world: &World) -> Result<Option<Box<dyn Rival>>> {
+    if let Some(r) = versus(args, world) {
+        return Ok(Some(r));
+    }
     if !args.with_embree() {
         return Ok(None);
     }
@@ -131,8 +145,14 @@ fn rival(args: &BenchArgs, world: &World) -> Result<Option<Box<dyn Rival>>> {
 }
 
 #[cfg(not(feature = "embree"))]
-fn rival(_: &BenchArgs, _: &World) -> Result<Option<Box<dyn Rival>>> {
-    Ok(None)
+fn rival(args: &BenchArgs, world: &World) -> Result<Option<Box<dyn Rival>>> {
+    Ok(versus(args, world))
+}
+
+fn versus(args: &BenchArgs, world: &World) -> Option<Box<dyn Rival>> {
+    let builder = args.versus_builder?;
+    let settings = BuildSettings { builder, split_alpha: args.split_alpha, ..world.accel.settings };
+    Some(Box::new(bench::builders::OtherBuilder::new(world, &settings)))
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
@@ -197,6 +217,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let geometry_only = args.geometry_only || args.with_embree();
 
+    if args.versus_builder.is_some() && args.with_embree() {
+        bail!("--versus-builder replaces Embree as the rival: add --no-embree");
+    }
+    let builders = match (&args.builders[..], args.versus_builder) {
+        ([], Some(_)) => vec![Builder::default()],
+        ([], None) => Builder::ALL.to_vec(),
+        (b, _) => b.to_vec(),
+    };
     let scenes = scene_paths(&args);
     println!(
         "raypack bench: {}x{}, tile {}, {} passes (median, interleaved), threads {:?}, SIMD {}, CPU {}{}",
@@ -218,46 +246,65 @@ pub fn run(args: BenchArgs) -> Result<()> {
         ],
         ..Default::default()
     };
+    let mut rival_name = String::from("Embree");
     for path in &scenes {
-        let world = load_world(&args, path, geometry_only)?;
-        let name = world.scene.name.clone();
-        let rival = rival(&args, &world)?;
-        if let Some(r) = &rival {
-            for (k, v) in r.describe() {
-                if !all.machine.iter().any(|(key, _)| *key == k) {
-                    println!("{k}: {v}");
-                    all.machine.push((k, v));
+        let scene = load_scene(&args, path, geometry_only)?;
+        for &builder in &builders {
+            let settings = BuildSettings { builder, split_alpha: args.split_alpha, ..Default::default() };
+            let world = World::new(scene.clone(), &settings);
+            let name =
+                if builders.len() > 1 { format!("{} [{builder}]", world.scene.name) } else { world.scene.name.clone() };
+            let tree = bench::TreeReport::new(&world.scene.name, &world);
+            println!("{name}: {tree}");
+            all.trees.push(tree);
+            let rival = rival(&args, &world)?;
+            if let Some(r) = &rival {
+                rival_name = r.name().to_string();
+            }
+            if let Some(r) = &rival {
+                for (k, v) in r.describe() {
+                    if !all.machine.iter().any(|(key, _)| *key == k) {
+                        println!("{k}: {v}");
+                        all.machine.push((k, v));
+                    }
                 }
             }
-        }
-        let cameras = cameras(&args, &world);
-        for (cam_name, camera) in &cameras {
-            let sets = bench::record(&world, camera, &cfg);
-            let counts: Vec<String> = sets.iter().map(|b| format!("{} {}", b.kind.name(), b.len())).collect();
-            println!("{name} camera {cam_name} \"{}\": {}", camera.name, counts.join(", "));
-            let r = bench::run(&name, cam_name, &world, &sets, &cfg, rival.as_deref(), |m| {
-                println!(
-                    "  {:<10} {:<28} {} thr {:>8.2} ms {:>7.2} Mrays/s  x{:.2}{}",
-                    m.kind,
-                    m.variant,
-                    m.threads,
-                    m.median_ms,
-                    m.mrays_per_s,
-                    m.speedup,
-                    if m.identical == Some(false) { "  RESULTS DIFFER FROM SINGLE" } else { "" }
-                );
-            });
-            all.measurements.extend(r.measurements);
-            all.ratios.extend(r.ratios);
-            all.agreement.extend(r.agreement);
-        }
-        if let Some(r) = &rival {
-            all.builds.extend(bench::time_builds(&world, &cfg.threads, 3, r.as_ref()));
+            let cameras = cameras(&args, &world);
+            for (cam_name, camera) in &cameras {
+                let sets = bench::record(&world, camera, &cfg);
+                let counts: Vec<String> = sets.iter().map(|b| format!("{} {}", b.kind.name(), b.len())).collect();
+                println!("{name} camera {cam_name} \"{}\": {}", camera.name, counts.join(", "));
+                let r = bench::run(&name, cam_name, &world, &sets, &cfg, rival.as_deref(), |m| {
+                    println!(
+                        "  {:<10} {:<28} {} thr {:>8.2} ms {:>7.2} Mrays/s  x{:.2}{}",
+                        m.kind,
+                        m.variant,
+                        m.threads,
+                        m.median_ms,
+                        m.mrays_per_s,
+                        m.speedup,
+                        if m.identical == Some(false) { "  RESULTS DIFFER FROM SINGLE" } else { "" }
+                    );
+                });
+                all.measurements.extend(r.measurements);
+                all.ratios.extend(r.ratios);
+                all.agreement.extend(r.agreement);
+            }
+            if let Some(r) = &rival {
+                all.builds.extend(bench::time_builds(&world, &cfg.threads, 3, r.as_ref()));
+            }
         }
     }
     println!("\n{}", bench::table(&all.measurements));
+    if all.trees.len() > 1 {
+        println!("BVHs\n");
+        for t in &all.trees {
+            println!("  {}: {t}", t.scene);
+        }
+        println!();
+    }
     if !all.ratios.is_empty() {
-        println!("raypack over Embree (above 1: raypack faster; medians of one interleaved run)\n");
+        println!("raypack over {rival_name} (above 1: raypack faster; medians of one interleaved run)\n");
         println!("{}", bench::ratio_table(&all.ratios));
     }
     if !all.agreement.is_empty() {
@@ -289,6 +336,11 @@ fn scene_paths(args: &BenchArgs) -> Vec<PathBuf> {
 
 /// Loads a scene (opaque with `geometry_only`, lit by --light) and builds it.
 fn load_world(args: &BenchArgs, path: &std::path::Path, geometry_only: bool) -> Result<World> {
+    Ok(World::new(load_scene(args, path, geometry_only)?, &BuildSettings::default()))
+}
+
+/// Loads a scene, opaque with `geometry_only`, lit by --light.
+fn load_scene(args: &BenchArgs, path: &std::path::Path, geometry_only: bool) -> Result<Scene> {
     let mut scene = super::load_scene(Some(path), args.allow_outside_uris)?;
     if geometry_only {
         bench::make_geometry_only(&mut scene);
@@ -306,7 +358,7 @@ fn load_world(args: &BenchArgs, path: &std::path::Path, geometry_only: bool) -> 
         }];
         scene.lights_from_file = true;
     }
-    Ok(World::new(scene, &BuildSettings::default()))
+    Ok(scene)
 }
 
 /// The cameras asked for: --eye, else --cameras, else the first (or one framing the scene).

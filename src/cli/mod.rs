@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use glam::Vec3;
 
-use raypack::accel::BuildSettings;
+use raypack::accel::{BuildSettings, Builder};
 use raypack::render::{DebugView, Mode, Modes, RayOrder, RenderSettings, SpawnOffset, World};
 use raypack::scene::{self, Camera, LoadOptions, Scene};
 
@@ -66,6 +66,35 @@ pub struct SceneArgs {
     /// SAH bins per axis for the BVH builder (8..=32).
     #[arg(long, default_value_t = BuildSettings::default().bins as u32, value_parser = clap::value_parser!(u32).range(8..=32))]
     pub bins: u32,
+    #[command(flatten)]
+    pub bvh: BvhArgs,
+}
+
+/// The BLAS builder choice, shared by every command that builds a BVH.
+#[derive(Args, Debug, Clone)]
+pub struct BvhArgs {
+    /// BLAS builder: binned SAH, or spatial splits (SBVH).
+    #[arg(long, value_enum, default_value_t = Builder::default())]
+    pub builder: Builder,
+    /// SBVH: try spatial splits where the best object split's children
+    /// overlap by more than this fraction of the root's surface area (0..=1).
+    #[arg(long, default_value_t = raypack::accel::build::DEFAULT_SPLIT_ALPHA, value_parser = parse_unit)]
+    pub split_alpha: f32,
+}
+
+impl BvhArgs {
+    pub fn apply(&self, settings: BuildSettings) -> BuildSettings {
+        BuildSettings { builder: self.builder, split_alpha: self.split_alpha, ..settings }
+    }
+}
+
+/// A number in 0..=1.
+pub fn parse_unit(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        Ok(x) => Err(format!("{x} is not between 0 and 1")),
+        Err(e) => Err(format!("not a number: {e}")),
+    }
 }
 
 impl SceneArgs {
@@ -74,7 +103,7 @@ impl SceneArgs {
     }
 
     pub fn build_settings(&self) -> BuildSettings {
-        BuildSettings { bins: self.bins as usize, ..Default::default() }
+        self.bvh.apply(BuildSettings { bins: self.bins as usize, ..Default::default() })
     }
 
     /// Runs `f` on a pool with the requested thread count.
@@ -303,13 +332,18 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
         s.cameras.iter().enumerate().map(|(i, c)| format!("{i} \"{}\"", c.name)).collect::<Vec<_>>().join(", ")
     ));
     line(format!(
-        "BLAS: {} trees, {} nodes, {} leaves, max depth {}, SAH cost {:.2} (triangle-weighted mean), build {:.1} ms",
+        "BLAS: {} trees, {} nodes, {} leaves, max depth {}, SAH cost {:.2} (triangle-weighted mean), \
+         {} references to {} triangles (x{:.3}), build {:.1} ms ({} builder)",
         a.blas_count,
         a.blas_nodes,
         a.blas_leaves,
         a.blas_max_depth,
         a.blas_sah_cost,
-        a.blas_build_time.as_secs_f64() * 1e3
+        a.blas_references,
+        a.blas_triangles,
+        a.blas_references as f64 / a.blas_triangles.max(1) as f64,
+        a.blas_build_time.as_secs_f64() * 1e3,
+        world.accel.settings.builder
     ));
     line(format!(
         "TLAS: {} instances, {} nodes, depth {}, SAH cost {:.2}, build {:.3} ms{}",

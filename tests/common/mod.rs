@@ -17,7 +17,7 @@ use rayon::prelude::*;
 
 use raypack::accel::traverse::{alpha_passes, trace_closest, trace_occluded};
 use raypack::accel::triangle::{intersect, RayPre};
-use raypack::accel::{Accel, AccelInstance, BuildSettings, Hit, Ray};
+use raypack::accel::{Accel, AccelInstance, BuildSettings, Builder, Hit, Ray};
 use raypack::geom::{is_degenerate, Aabb};
 use raypack::render::{Mode, World};
 use raypack::scene::{Camera, Instance, Material, Mesh, Scene};
@@ -409,9 +409,12 @@ pub fn same_hit(a: &Hit, b: &Hit) -> bool {
 // ---------------------------------------------------------------- BVH invariants
 
 /// Checks every BLAS and the TLAS of a world: tree invariants, each
-/// non-degenerate triangle referenced exactly once, triangles stored as
-/// the mesh has them, reported statistics equal to recomputed ones, TLAS
-/// over exactly the traceable instances. Returns (BLAS nodes, max depth).
+/// non-degenerate triangle referenced exactly once (binned) or at least
+/// once (SBVH: spatial splits duplicate references; `Blas::validate` then
+/// checks that a triangle's references' leaf boxes cover it), triangles
+/// stored as the mesh has them, reported statistics equal to recomputed
+/// ones, TLAS over exactly the traceable instances. Returns (BLAS nodes,
+/// max depth).
 pub fn check_accel(what: &str, world: &World, settings: &BuildSettings) -> (usize, usize) {
     let (scene, accel) = (&world.scene, &world.accel);
     assert_eq!(accel.blases.len(), scene.meshes.len());
@@ -426,6 +429,9 @@ pub fn check_accel(what: &str, world: &World, settings: &BuildSettings) -> (usiz
             .collect();
         let mut ids = blas.primitive_ids.clone();
         ids.sort_unstable();
+        if settings.builder == Builder::Sbvh {
+            ids.dedup();
+        }
         assert_eq!(ids, expected, "{what}: leaf primitives are not the non-degenerate triangles, each once");
         assert_eq!(blas.triangles.len(), blas.primitive_ids.len());
         for (t, &p) in blas.triangles.iter().zip(&blas.primitive_ids) {
