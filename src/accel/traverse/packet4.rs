@@ -275,10 +275,11 @@ impl<S: Simd> PacketVisit<S> for TlasLevel<'_, '_> {
     #[inline(always)]
     fn single(&mut self, s: S, node: ChildRef, lane: usize) -> bool {
         let i = self.g * S::LANES + lane;
-        let ray = &self.p.rays[self.p.lanes[i] as usize];
+        let (w, ray) = (self.p.world, &self.p.rays[self.p.lanes[i] as usize]);
+        let allowance = (w.grow[i], w.slack[i]);
         let mut hit = self.p.hit(i);
         let mut cost = RayCost::default();
-        let found = finish_tlas(s, self.p.accel, ray, node, &mut hit, self.any, &mut cost);
+        let found = finish_tlas(s, self.p.accel, ray, &w.pre(i), allowance, node, &mut hit, self.any, &mut cost);
         self.p.finished(S::LANES, i, hit, found, cost);
         self.p.alive[self.g] == 0
     }

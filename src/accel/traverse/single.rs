@@ -157,29 +157,28 @@ struct Instances<'a, S: Simd> {
 impl<S: Simd> Instances<'_, S> {
     #[inline(always)]
     fn run(&mut self, cost: &mut RayCost) {
-        if let Some(inst) = self.accel.lone_instance {
-            self.slack = self.accel.cull_allowance(self.ray).1;
-            self.instance(inst, cost);
-            return;
-        }
-        if let Some((root, _)) = self.accel.tlas.wide.root {
-            self.walk_below(root, cost);
-        }
-    }
-
-    /// Walks the TLAS below `start`.
-    #[inline(always)]
-    fn walk_below(&mut self, start: ChildRef, cost: &mut RayCost) {
         // TLAS boxes are world space, instances are hit in object space
         // through a rounded transform: grow the boxes by what that rounding
         // can move the ray, and cull only beyond the t error of any
         // triangle behind them, or a winning hit could be culled.
         let (grow, slack) = self.accel.cull_allowance(self.ray);
         self.slack = slack;
-        // The same slack below tmin: a triangle whose true hit lies just
+        if let Some(inst) = self.accel.lone_instance {
+            self.instance(inst, cost);
+            return;
+        }
+        if let Some((root, _)) = self.accel.tlas.wide.root {
+            self.walk_below(root, grow, cost);
+        }
+    }
+
+    /// Walks the TLAS below `start` with its boxes grown by `grow`.
+    #[inline(always)]
+    fn walk_below(&mut self, start: ChildRef, grow: f32, cost: &mut RayCost) {
+        // The cull slack below tmin too: a triangle whose true hit lies just
         // before tmin may still come out inside [tmin, tmax] (found by
         // fuzz/traverse).
-        let boxes = BoxRay::new(self.s, &self.pre, self.pre.tmin - slack, grow);
+        let boxes = BoxRay::new(self.s, &self.pre, self.pre.tmin - self.slack, grow);
         let (s, tlas) = (self.s, &self.accel.tlas.wide);
         if self.any {
             walk_below(s, tlas, start, &boxes, BoxTest::Entry, &mut Unordered(self), cost);
@@ -229,20 +228,25 @@ pub(super) fn blas_below<S: Simd>(
 }
 
 /// A packet lane finishing alone below TLAS node `start` (Embree's hybrid
-/// traversal): `hit` is the lane's closest hit so far, updated; true when an
-/// any-hit query (`any`) found a hit.
+/// traversal), with the constants the packet already holds for it: `pre`
+/// (`RayPre::new(ray)`) and `(grow, slack)` (`Accel::cull_allowance(ray)`).
+/// `hit` is the lane's closest hit so far, updated; true when an any-hit
+/// query (`any`) found a hit.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(super) fn finish_tlas<S: Simd>(
     s: S,
     accel: &Accel,
     ray: &Ray,
+    pre: &RayPre,
+    (grow, slack): (f32, f32),
     start: ChildRef,
     hit: &mut Hit,
     any: bool,
     cost: &mut RayCost,
 ) -> bool {
-    let mut tlas = Instances { s, accel, ray, pre: RayPre::new(ray), slack: 0.0, hit: *hit, any, found: false };
-    tlas.walk_below(start, cost);
+    let mut tlas = Instances { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false };
+    tlas.walk_below(start, grow, cost);
     *hit = tlas.hit;
     tlas.found
 }
