@@ -57,7 +57,7 @@ pub struct BuildSettings {
     /// surface area (Stich et al. 2009's alpha; 0 tries them everywhere,
     /// 1 never).
     pub split_alpha: f32,
-    /// Bins per axis, 8..=32.
+    /// Bins per axis, 8..=32 (at most: small nodes use fewer, see `bins_for`).
     pub bins: usize,
     /// Leaves never hold more primitives than this (forced split); at most
     /// `wide::MAX_LEAF` (16), what a wide BVH leaf can hold.
@@ -102,6 +102,14 @@ impl BuildSettings {
     pub(super) fn bins(&self) -> usize {
         self.bins.clamp(2, MAX_BINS)
     }
+
+    /// Bins for a node of `n` primitives: fewer for small nodes, where a
+    /// sweep over many mostly empty bins costs more than it finds (Embree's
+    /// binned builders use `min(bins, 4 + 0.05 n)`). On Sponza this builds
+    /// 1.7x faster for a 0.4% higher SAH cost (BENCHMARKS.md).
+    pub(super) fn bins_for(&self, n: usize) -> usize {
+        self.bins().min(4 + n / 20)
+    }
 }
 
 /// Stich et al. 2009 suggest 1e-5: spatial splits only where they can pay.
@@ -131,7 +139,8 @@ pub fn build(bounds: &[Aabb], centroids: &[Vec3], settings: &BuildSettings) -> B
         return Built { nodes: Vec::new(), order };
     }
     let ctx = Ctx { bounds, centroids, settings };
-    let nodes = ctx.subtree(&mut order, 0, 1);
+    let whole = ctx.node_bounds(&order);
+    let nodes = ctx.subtree(&mut order, 0, 1, whole);
     Built { nodes, order }
 }
 
@@ -147,8 +156,11 @@ pub(super) struct Bin {
     pub count: usize,
 }
 
+/// A node's bounds and the bounds of its primitives' centroids.
+type NodeBounds = (Aabb, Aabb);
+
 impl Ctx<'_> {
-    fn node_bounds(&self, prims: &[u32]) -> (Aabb, Aabb) {
+    fn node_bounds(&self, prims: &[u32]) -> NodeBounds {
         let mut b = Aabb::EMPTY;
         let mut c = Aabb::EMPTY;
         for &p in prims {
@@ -159,25 +171,27 @@ impl Ctx<'_> {
     }
 
     /// Builds the subtree over `prims` (which start at `first` in the global
-    /// order); returns its nodes with the subtree root at index 0.
-    fn subtree(&self, prims: &mut [u32], first: u32, depth: usize) -> Vec<Node> {
+    /// order and have bounds `nb`); returns its nodes with the subtree root
+    /// at index 0.
+    fn subtree(&self, prims: &mut [u32], first: u32, depth: usize, nb: NodeBounds) -> Vec<Node> {
         if prims.len() <= PARALLEL_THRESHOLD {
             let mut nodes = Vec::with_capacity(2 * prims.len().div_ceil(2));
             nodes.push(Node::default_leaf());
-            self.subdivide_serial(&mut nodes, 0, prims, first, depth);
+            self.subdivide_serial(&mut nodes, 0, prims, first, depth, nb);
             return nodes;
         }
-        let (bounds, cbounds) = self.node_bounds(prims);
         let mut root = Node::default_leaf();
-        root.set_bounds(&bounds);
-        let Some(mid) = self.choose_and_partition(prims, &bounds, &cbounds, depth) else {
+        root.set_bounds(&nb.0);
+        let Some((mid, [lb, rb])) = self.choose_and_partition(prims, &nb, depth) else {
             root.left_first = first;
             root.count = prims.len() as u32;
             return vec![root];
         };
         let (lp, rp) = prims.split_at_mut(mid);
-        let (left, right) =
-            rayon::join(|| self.subtree(lp, first, depth + 1), || self.subtree(rp, first + mid as u32, depth + 1));
+        let (left, right) = rayon::join(
+            || self.subtree(lp, first, depth + 1, lb),
+            || self.subtree(rp, first + mid as u32, depth + 1, rb),
+        );
         // Stitch: [root, left root, right root, rest of left, rest of right].
         let mut nodes = Vec::with_capacity(1 + left.len() + right.len());
         root.left_first = 1;
@@ -197,10 +211,17 @@ impl Ctx<'_> {
         nodes
     }
 
-    fn subdivide_serial(&self, nodes: &mut Vec<Node>, index: usize, prims: &mut [u32], first: u32, depth: usize) {
-        let (bounds, cbounds) = self.node_bounds(prims);
-        nodes[index].set_bounds(&bounds);
-        let Some(mid) = self.choose_and_partition(prims, &bounds, &cbounds, depth) else {
+    fn subdivide_serial(
+        &self,
+        nodes: &mut Vec<Node>,
+        index: usize,
+        prims: &mut [u32],
+        first: u32,
+        depth: usize,
+        nb: NodeBounds,
+    ) {
+        nodes[index].set_bounds(&nb.0);
+        let Some((mid, [lb, rb])) = self.choose_and_partition(prims, &nb, depth) else {
             nodes[index].left_first = first;
             nodes[index].count = prims.len() as u32;
             return;
@@ -211,39 +232,71 @@ impl Ctx<'_> {
         nodes[index].left_first = left as u32;
         nodes[index].count = 0;
         let (lp, rp) = prims.split_at_mut(mid);
-        self.subdivide_serial(nodes, left, lp, first, depth + 1);
-        self.subdivide_serial(nodes, left + 1, rp, first + mid as u32, depth + 1);
+        self.subdivide_serial(nodes, left, lp, first, depth + 1, lb);
+        self.subdivide_serial(nodes, left + 1, rp, first + mid as u32, depth + 1, rb);
     }
 
     /// Picks a split, or None for a leaf; partitions `prims` and returns the
-    /// number that went left (always in 1..len).
-    fn choose_and_partition(&self, prims: &mut [u32], bounds: &Aabb, cbounds: &Aabb, depth: usize) -> Option<usize> {
+    /// number that went left (always in 1..len) and both sides' bounds.
+    fn choose_and_partition(
+        &self,
+        prims: &mut [u32],
+        nb: &NodeBounds,
+        depth: usize,
+    ) -> Option<(usize, [NodeBounds; 2])> {
         let n = prims.len();
         if n <= 1 {
             return None;
         }
+        let halves = |prims: &[u32]| {
+            let (l, r) = prims.split_at(n / 2);
+            Some((n / 2, [self.node_bounds(l), self.node_bounds(r)]))
+        };
         if depth >= SAH_DEPTH_LIMIT {
-            return (n > self.settings.max_leaf()).then_some(n / 2);
+            return if n > self.settings.max_leaf() { halves(prims) } else { None };
         }
+        let (bounds, cbounds) = nb;
         let costs = self.settings.costs;
         let leaf_cost = costs.intersection * n as f32 * bounds.half_area();
-        let bins = self.settings.bins();
+        let bins = self.settings.bins_for(n);
         let prim = |i: usize| (self.bounds[prims[i] as usize], self.centroids[prims[i] as usize]);
-        let mid = match best_object_split(n, prim, cbounds, bins) {
+        match best_object_split(n, prim, cbounds, bins) {
             Some(split) => {
                 let split_cost = costs.traversal * bounds.half_area() + costs.intersection * split.cost;
                 if split_cost >= leaf_cost && n <= self.settings.max_leaf() {
                     return None;
                 }
-                partition(prims, |p| split.goes_left(self.centroids[p as usize], bins))
+                let (mid, lc, rc) = self.partition(prims, &split, bins);
+                // A split that puts everything on one side cannot happen for
+                // a bin boundary chosen between non-empty bins; guard anyway.
+                if mid == 0 || mid == n {
+                    return halves(prims);
+                }
+                Some((mid, [(split.left, lc), (split.right, rc)]))
             }
-            None if n <= self.settings.max_leaf() => return None,
+            None if n <= self.settings.max_leaf() => None,
             // All centroids coincide: half the primitives each way.
-            None => n / 2,
-        };
-        // A split that puts everything on one side cannot happen for a bin
-        // boundary chosen between non-empty bins; guard anyway.
-        Some(if mid == 0 || mid == n { n / 2 } else { mid })
+            None => halves(prims),
+        }
+    }
+
+    /// Partitions `prims` in place by `split`; returns the number that went
+    /// left and the centroid bounds of both sides (the sides' bounds are the
+    /// split's, so no pass over the children is needed).
+    fn partition(&self, prims: &mut [u32], split: &ObjectSplit, bins: usize) -> (usize, Aabb, Aabb) {
+        let (mut lc, mut rc) = (Aabb::EMPTY, Aabb::EMPTY);
+        let mut i = 0;
+        for j in 0..prims.len() {
+            let c = self.centroids[prims[j] as usize];
+            if split.goes_left(c, bins) {
+                lc.grow(c);
+                prims.swap(i, j);
+                i += 1;
+            } else {
+                rc.grow(c);
+            }
+        }
+        (i, lc, rc)
     }
 }
 
@@ -278,20 +331,22 @@ pub(super) fn best_object_split(
     bins: usize,
 ) -> Option<ObjectSplit> {
     let extent = cbounds.diagonal();
-    let mut best: Option<ObjectSplit> = None;
-    for axis in 0..3 {
-        if !(extent[axis] > 0.0) {
-            continue;
-        }
-        let cmin = cbounds.min[axis];
-        let scale = bins as f32 / extent[axis];
-        let mut bin = [Bin { bounds: Aabb::EMPTY, count: 0 }; MAX_BINS];
-        for i in 0..n {
-            let (b, c) = prim(i);
-            let slot = &mut bin[bin_of(c[axis], cmin, scale, bins)];
+    let active = extent.to_array().map(|e| e > 0.0);
+    let scale = Vec3::from_array([0, 1, 2].map(|a| if active[a] { bins as f32 / extent[a] } else { 0.0 }));
+    // All axes binned in one pass over the primitives (a flat axis, scale
+    // 0, fills bin 0 and is not swept).
+    let mut binned = [[Bin { bounds: Aabb::EMPTY, count: 0 }; MAX_BINS]; 3];
+    for i in 0..n {
+        let (b, c) = prim(i);
+        for axis in 0..3 {
+            let slot = &mut binned[axis][bin_of(c[axis], cbounds.min[axis], scale[axis], bins)];
             slot.count += 1;
             slot.bounds = slot.bounds.union(&b);
         }
+    }
+    let mut best: Option<ObjectSplit> = None;
+    for axis in (0..3).filter(|&a| active[a]) {
+        let (cmin, scale, bin) = (cbounds.min[axis], scale[axis], &binned[axis]);
         // Sweep from the right to get suffix areas, then from the left.
         let mut right_bounds = [Aabb::EMPTY; MAX_BINS];
         let mut right_cost = [0f32; MAX_BINS];
@@ -323,18 +378,6 @@ pub(super) fn best_object_split(
 #[inline]
 pub(super) fn bin_of(c: f32, cmin: f32, scale: f32, bins: usize) -> usize {
     (((c - cmin) * scale) as usize).min(bins - 1)
-}
-
-/// In-place partition; returns the number of elements satisfying `pred`.
-fn partition(v: &mut [u32], pred: impl Fn(u32) -> bool) -> usize {
-    let mut i = 0;
-    for j in 0..v.len() {
-        if pred(v[j]) {
-            v.swap(i, j);
-            i += 1;
-        }
-    }
-    i
 }
 
 impl Node {
