@@ -121,6 +121,7 @@ pub struct KeyBindings {
     pub toggle_accumulation: Vec<Key>,
     pub toggle_auto_scale: Vec<Key>,
     pub toggle_overlay: Vec<Key>,
+    pub toggle_playback: Vec<Key>,
     pub frame_scene: Vec<Key>,
     pub next_camera: Vec<Key>,
     pub copy_camera: Vec<Key>,
@@ -145,6 +146,8 @@ pub enum Action {
     ToggleAccumulation,
     ToggleAutoScale,
     ToggleOverlay,
+    /// Play or pause the scene's animation.
+    TogglePlayback,
     FrameScene,
     NextCamera,
     /// Copy the camera as `--eye/--target/--up/--fov` (clipboard and log).
@@ -171,6 +174,7 @@ impl KeyBindings {
             (Action::ToggleAccumulation, &self.toggle_accumulation),
             (Action::ToggleAutoScale, &self.toggle_auto_scale),
             (Action::ToggleOverlay, &self.toggle_overlay),
+            (Action::TogglePlayback, &self.toggle_playback),
             (Action::FrameScene, &self.frame_scene),
             (Action::NextCamera, &self.next_camera),
             (Action::CopyCamera, &self.copy_camera),

@@ -583,3 +583,108 @@ fn bench_takes_a_camera_a_light_and_the_diffuse_kind() {
     let help = text(&raypack(&["bench", "--help"])).0;
     assert!(help.contains("--features embree") || help.contains("--no-embree"), "{help}");
 }
+
+#[test]
+fn render_time_poses_the_swarm_and_a_still_scene_rebuilds_nothing() {
+    let json = tmp("swarm.json");
+    let render = |scene: &str, time: &str| {
+        let out = tmp(&format!("{scene}-{time}.png"));
+        let o = raypack(&[
+            "render",
+            scene,
+            "--time",
+            time,
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+            "--width",
+            "48",
+            "--height",
+            "32",
+            "--threads",
+            "2",
+        ]);
+        let (stdout, stderr) = text(&o);
+        assert!(o.status.success(), "{stderr}");
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        (stdout, v, image::open(&out).unwrap().to_rgb8())
+    };
+    let (stdout, v, at1) = render("swarm", "1");
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {v}"));
+    assert!(f(&v, "update_ms") > 0.0 && f(&v, "rebuild_ms") > 0.0, "{v}");
+    let moved = raypack::scene::procedural::SWARM_MOVERS as u64;
+    assert_eq!(v["animation"]["name"], "orbits");
+    assert_eq!(v["animation"]["instances_moved"].as_u64(), Some(moved), "{v}");
+    assert_eq!(v["updates"]["tlas_rebuilds"].as_u64(), Some(1), "{v}");
+    assert!(stdout.contains(&format!("pose: {moved} instances moved, TLAS rebuilt")), "{stdout}");
+    let (_, _, at2) = render("swarm", "2");
+    assert_ne!(at1, at2, "the swarm moved between t = 1 and t = 2");
+    let (_, _, again) = render("swarm", "21"); // one 20 s period later
+    let differing = at1.pixels().zip(again.pixels()).filter(|(a, b)| a != b).count();
+    assert!(differing < at1.len() / 3 / 20, "t = 21 is t = 1 up to rounding: {differing} pixels differ");
+    // The default scene does not move: posing it rebuilds nothing.
+    let (stdout, v, _) = render("default", "1.5");
+    assert_eq!(v["updates"]["tlas_rebuilds"].as_u64(), Some(0), "{v}");
+    assert_eq!(v["updates"]["updates"].as_u64(), Some(1), "{v}");
+    assert_eq!(v["animation"]["instances_moved"].as_u64(), Some(0), "{v}");
+    assert!(stdout.contains("pose: 0 instances moved, TLAS kept"), "{stdout}");
+    // Without --time: no pose, no update.
+    let out = tmp("still.png");
+    let o = raypack(&[
+        "render",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--width",
+        "16",
+        "--height",
+        "16",
+    ]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!((f(&v, "update_ms"), f(&v, "rebuild_ms")), (0.0, 0.0));
+    assert!(v["animation"].is_null() && v["updates"]["updates"].as_u64() == Some(0), "{v}");
+}
+
+#[test]
+fn time_and_animation_options_are_checked() {
+    let out = tmp("bad-time.png");
+    let o = raypack(&["render", "swarm", "--time", "1", "--animation", "dance", "--out", out.to_str().unwrap()]);
+    let (_, stderr) = text(&o);
+    assert!(
+        !o.status.success() && stderr.contains("no animation \"dance\" in swarm (animations: 0 \"orbits\" (20.00 s))"),
+        "{stderr}"
+    );
+    let o = raypack(&["render", "--time", "nan", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).1.contains("not a finite time"), "{}", text(&o).1);
+    let o = raypack(&["render", "--animation", "0", "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).1.contains("--time"), "--animation needs --time: {}", text(&o).1);
+    // stats shows the animations and the update counters.
+    let o = raypack(&["stats", "swarm", "--time", "0.5", "--threads", "2"]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stdout.contains("animations: 0 \"orbits\" (20.00 s)"), "{stdout}");
+    assert!(stdout.contains("updates: 1 (instances moved 4000, TLAS rebuilds 1)"), "{stdout}");
+    // raycast --write-rays at a time: the rays of the posed swarm differ from those at rest.
+    let (a, b) = (tmp("rays0.bin"), tmp("rays1.bin"));
+    for (file, time) in [(&a, "0"), (&b, "3")] {
+        let o = raypack(&[
+            "raycast",
+            "swarm",
+            "--time",
+            time,
+            "--write-rays",
+            file.to_str().unwrap(),
+            "--kind",
+            "shadow",
+            "--width",
+            "32",
+            "--height",
+            "24",
+        ]);
+        assert!(o.status.success(), "{}", text(&o).1);
+    }
+    assert_ne!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "shadow rays start on moved surfaces");
+}

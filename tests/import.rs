@@ -1053,3 +1053,141 @@ fn truncations_and_byte_flips_never_reach_the_panic_guard() {
         }
     }
 }
+
+// ---------------------------------------------------------------------------
+// Animations
+// ---------------------------------------------------------------------------
+
+/// One sampler of an animation channel: (path, interpolation, key times,
+/// values as flat floats, accessor type of the values).
+type Track<'a> = (&'a str, &'a str, &'a [f32], &'a [f32], &'a str);
+
+/// The one-triangle document with node 0 animated by `tracks` (one
+/// channel each) and the node's own fields from `node`.
+fn animated(node: Value, tracks: &[Track]) -> Vec<u8> {
+    let mut bin = triangle_bin();
+    let mut j = triangle_json();
+    j["nodes"] = json!([node]);
+    let (mut channels, mut samplers) = (Vec::new(), Vec::new());
+    for (k, (path, interpolation, times, values, ty)) in tracks.iter().enumerate() {
+        let dims = match *ty {
+            "SCALAR" => 1,
+            "VEC2" => 2,
+            "VEC3" => 3,
+            _ => 4,
+        };
+        for (data, count, ty) in [(*times, times.len(), "SCALAR"), (*values, values.len() / dims, *ty)] {
+            let at = bin.len();
+            bin.extend(f32s(data));
+            let views = j["bufferViews"].as_array_mut().unwrap();
+            views.push(json!({"buffer": 0, "byteOffset": at, "byteLength": data.len() * 4}));
+            let view = views.len() - 1;
+            let accessors = j["accessors"].as_array_mut().unwrap();
+            accessors.push(json!({"bufferView": view, "componentType": 5126, "count": count, "type": ty}));
+        }
+        let n = j["accessors"].as_array().unwrap().len();
+        samplers.push(json!({"input": n - 2, "output": n - 1, "interpolation": interpolation}));
+        channels.push(json!({"sampler": k, "target": {"node": 0, "path": path}}));
+    }
+    j["animations"] = json!([{"name": "clip", "channels": channels, "samplers": samplers}]);
+    embedded(j, &bin)
+}
+
+#[test]
+fn animation_channels_move_the_node_with_each_interpolation() {
+    let node = json!({"mesh": 0, "name": "tri"});
+    let quarter = std::f32::consts::FRAC_1_SQRT_2;
+    let s = ok(&animated(
+        node,
+        &[
+            ("translation", "LINEAR", &[0.0, 2.0], &[0.0, 0.0, 0.0, 4.0, 0.0, 0.0], "VEC3"),
+            ("scale", "STEP", &[0.0, 1.0], &[1.0, 1.0, 1.0, 2.0, 2.0, 2.0], "VEC3"),
+            // CUBICSPLINE with zero tangents from identity to 90 degrees about z.
+            (
+                "rotation",
+                "CUBICSPLINE",
+                &[0.0, 2.0],
+                &[
+                    0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, quarter,
+                    quarter, 0.0, 0.0, 0.0, 0.0,
+                ],
+                "VEC4",
+            ),
+        ],
+    ));
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    assert_eq!(s.animations(), vec![("clip".to_string(), 2.0)]);
+    let mut moved = s.clone();
+    moved.set_time(0, 1.5);
+    let m = moved.instances[0].transform;
+    // x = 3 (LINEAR), scale 2 (STEP past its second key), rotation: the
+    // Hermite weight of the end at s = 0.75 is 0.84375 of the way (by
+    // components, then normalised).
+    assert!((Vec3::from(m.translation) - Vec3::new(3.0, 0.0, 0.0)).length() < 1e-5, "{m:?}");
+    let x = m.transform_vector3(Vec3::X);
+    assert!((x.length() - 2.0).abs() < 1e-5);
+    let (w, z) = (1.0 - 0.84375 + 0.84375 * quarter, 0.84375 * quarter);
+    let angle = 2.0 * z.atan2(w);
+    assert!((x.y.atan2(x.x) - angle).abs() < 1e-4, "{x} vs {angle}");
+}
+
+#[test]
+fn bad_animation_data_is_dropped_with_a_warning() {
+    let node = || json!({"mesh": 0, "name": "tri"});
+    let xyz = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+    let cases: [(&str, Track, &str); 6] = [
+        ("NaN key time", ("translation", "LINEAR", &[0.0, f32::NAN], &xyz, "VEC3"), "key time 1 is NaN"),
+        ("NaN value", ("scale", "LINEAR", &[0.0, 1.0], &[1.0, 1.0, f32::NAN, 1.0, 1.0, 1.0], "VEC3"), "not finite"),
+        ("times out of order", ("translation", "STEP", &[1.0, 0.5], &xyz, "VEC3"), "not increasing"),
+        (
+            "more times than values",
+            ("translation", "LINEAR", &[0.0, 1.0, 2.0], &xyz, "VEC3"),
+            "3 key times but 2 values",
+        ),
+        ("cubic without tangents", ("translation", "CUBICSPLINE", &[0.0, 1.0], &xyz, "VEC3"), "expected 6"),
+        (
+            "zero quaternion",
+            ("rotation", "LINEAR", &[0.0, 1.0], &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], "VEC4"),
+            "zero quaternion",
+        ),
+    ];
+    for (what, track, reason) in cases {
+        let s = ok(&animated(node(), &[track]));
+        assert!(s.animations().is_empty(), "{what}: {:?}", s.animations());
+        assert!(
+            s.warnings
+                .iter()
+                .any(|w| w.contains("animation 'clip' channel 0") && w.contains(reason) && w.contains("skipped")),
+            "{what}: {:?}",
+            s.warnings
+        );
+        assert_eq!(s.instances.len(), 1, "{what}: the scene itself still loads");
+    }
+    // A good channel next to a bad one keeps the animation.
+    let s = ok(&animated(
+        node(),
+        &[("translation", "LINEAR", &[0.0, 1.0], &xyz, "VEC3"), ("scale", "LINEAR", &[0.0, f32::NAN], &xyz, "VEC3")],
+    ));
+    assert_eq!(s.animations(), vec![("clip".to_string(), 1.0)]);
+    // Values of the wrong type refuse the file, naming the channel.
+    let e = from_bytes(&animated(node(), &[("translation", "LINEAR", &[0.0, 1.0], &[0.0; 4], "VEC2")]), "bad.gltf")
+        .unwrap_err();
+    assert!(e.reason.contains("channel 0") && e.reason.contains("expected [3]"), "{e}");
+    // A matrix node may not be animated.
+    let matrix =
+        json!({"mesh": 0, "matrix": [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]});
+    let s = ok(&animated(matrix, &[("translation", "LINEAR", &[0.0, 1.0], &xyz, "VEC3")]));
+    assert!(s.animations().is_empty() && s.warnings.iter().any(|w| w.contains("matrix")), "{:?}", s.warnings);
+}
+
+#[test]
+fn an_animated_node_singular_at_rest_is_kept_and_traced_once_it_grows() {
+    let node = json!({"mesh": 0, "name": "grows", "scale": [0.0, 0.0, 0.0]});
+    let s = ok(&animated(node, &[("scale", "LINEAR", &[0.0, 1.0], &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0], "VEC3")]));
+    assert_eq!(s.instances.len(), 1, "kept: {:?}", s.warnings);
+    let mut w = raypack::render::World::new(s, &Default::default());
+    assert!(w.accel.tlas.instance_ids.is_empty(), "singular at rest: not in the TLAS");
+    let u = w.set_time(0, 0.5);
+    assert_eq!((u.moved, u.tlas_rebuilt), (1, true));
+    assert_eq!(w.accel.tlas.instance_ids, vec![0]);
+}

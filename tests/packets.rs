@@ -248,7 +248,12 @@ fn check(label: &str, w: &World, kind: Option<RayKind>, tile_width: u32, rays: &
 
 fn scene_case(i: usize, random: usize) {
     let Some(w) = world(i) else { return };
-    let name = SCENES[i].0;
+    world_case(SCENES[i].0, w, random, 0x5eed + i as u64);
+}
+
+/// Every ray kind of a small frame, and `random` random rays, in every mode
+/// against `single`.
+fn world_case(name: &str, w: &World, random: usize, seed: u64) {
     let start = Instant::now();
     let mut bad = 0;
     let mut counts = Vec::new();
@@ -272,7 +277,7 @@ fn scene_case(i: usize, random: usize) {
         // The same rays with no hint at all, in odd-sized batches.
         bad += check(&format!("{name} {} (no hint)", kind.name()), w, None, 0, &set.rays, 100);
     }
-    let rays = random_rays(w, random, 0x5eed + i as u64);
+    let rays = random_rays(w, random, seed);
     bad += check(&format!("{name} random"), w, None, 0, &rays, BATCH);
     println!(
         "packets {name}: rays {} + {random} random, modes {:?}, {bad} mismatches, {:.1?}",
@@ -321,6 +326,35 @@ fn modes_match_single_metal_rough_spheres() {
 /// With a valid mask, inactive rays keep whatever their hit (or occlusion
 /// flag) held and active ones get exactly `single`'s unmasked answer, in
 /// every mode, for masks that are empty, full, sparse and dense.
+/// Animated scenes posed at several times: the TLAS rebuilt over moved
+/// instances (and the lone-instance shortcut recomputed) answers alike in
+/// every mode.
+#[test]
+fn modes_match_single_at_animation_times() {
+    let animated = [
+        // The swarm is slow to trace (4000 overlapping instances): one posed time.
+        ("swarm", None, &[3.3f32][..], 1_000),
+        ("CesiumMilkTruck", Some("CesiumMilkTruck/glTF/CesiumMilkTruck.gltf"), &[0.0, 0.2, 0.71, 1.1][..], 5_000),
+        ("BoxAnimated", Some("BoxAnimated/glTF-Binary/BoxAnimated.glb"), &[0.0, 0.9, 1.7, 3.0][..], 5_000),
+        ("AnimatedCube", Some("AnimatedCube/glTF/AnimatedCube.gltf"), &[0.4, 1.5][..], 3_000),
+    ];
+    for (k, (name, path, times, random)) in animated.into_iter().enumerate() {
+        let scene = match path {
+            None => scene::procedural::swarm_scene(),
+            Some(p) => {
+                let Some(full) = resources::scene_file(p) else { continue };
+                scene::load(&full, &Default::default()).unwrap_or_else(|e| panic!("{name}: {e}"))
+            }
+        };
+        let mut w = World::new(scene, &BuildSettings::default());
+        for &t in times {
+            let u = w.set_time(0, t);
+            world_case(&format!("{name} t={t} ({} moved)", u.moved), &w, random, 0xa11 + k as u64);
+        }
+        assert!(w.accel.updates.tlas_rebuilds > 0, "{name}: never moved");
+    }
+}
+
 #[test]
 fn masked_batches_leave_inactive_rays_unchanged() {
     let w = world(0).expect("the default scene is embedded");

@@ -4,6 +4,7 @@
 //! Mesa's lavapipe (a CPU driver, so no GPU is needed), and checks, from the
 //! log and the screenshot, that it
 //! 1. presents frames and exits after `--frames N`, writing a non-blank screenshot;
+//!    the embedded `swarm` plays its animation from `--time`, posing the world;
 //! 2. switches traversal modes and debug views on key presses (sent with xdotool);
 //! 3. rejects bad drops (an empty file, several files at once, a broken glTF)
 //!    with a message and keeps running;
@@ -269,6 +270,34 @@ fn viewer_end_to_end() {
     assert!(v.has("first frame presented"), "{}", v.log_text());
     assert!(v.has("exiting after 3 presented frames"), "{}", v.log_text());
     assert!(v.has("screenshot written"), "{}", v.log_text());
+    assert_not_blank(&shot);
+    drop(v);
+
+    // 1b. The embedded swarm plays its animation from --time: the world is
+    // posed (the TLAS rebuilt) between frames.
+    let shot = dir.join("swarm.png");
+    let mut v = Viewer::start(
+        &display,
+        &[
+            "view",
+            "swarm",
+            "--time",
+            "2",
+            "--frames",
+            "4",
+            "--width",
+            "320",
+            "--height",
+            "180",
+            "--screenshot",
+            shot.to_str().unwrap(),
+        ],
+    );
+    let status = v.wait_exit(Duration::from_secs(120));
+    assert!(status.success(), "raypack view swarm failed ({status}); log:\n{}", v.log_text());
+    assert!(v.has("swarm ready"), "{}", v.log_text());
+    assert!(v.has("playing animation \"orbits\" (20.00 s) from 2.00 s"), "{}", v.log_text());
+    assert!(v.has("first pose of swarm at 2.00 s: 4000 instances moved"), "{}", v.log_text());
     assert_not_blank(&shot);
     drop(v);
 

@@ -82,9 +82,7 @@ pub fn scene_from(input: &mut Input, max_tris: usize) -> (Scene, BuildSettings) 
     let mesh = Mesh { name: "fuzz".into(), positions, triangles, triangle_materials: vec![0; n], ..Default::default() };
     let mut instances = vec![Instance { mesh: 0, transform: Affine3A::IDENTITY, name: "0".into() }];
     for i in 0..ninst {
-        let cols = [input.vec3(), input.vec3(), input.vec3(), input.vec3()];
-        let t = Affine3A::from_cols(cols[0].into(), cols[1].into(), cols[2].into(), cols[3].into());
-        instances.push(Instance { mesh: 0, transform: t, name: format!("{}", i + 1) });
+        instances.push(Instance { mesh: 0, transform: affine_from(input), name: format!("{}", i + 1) });
     }
     let scene = Scene {
         meshes: vec![mesh],
@@ -94,6 +92,12 @@ pub fn scene_from(input: &mut Input, max_tris: usize) -> (Scene, BuildSettings) 
         ..Default::default()
     };
     (scene, settings)
+}
+
+/// A 3x4 matrix of 12 floats.
+fn affine_from(input: &mut Input) -> Affine3A {
+    let cols = [input.vec3(), input.vec3(), input.vec3(), input.vec3()];
+    Affine3A::from_cols(cols[0].into(), cols[1].into(), cols[2].into(), cols[3].into())
 }
 
 /// Tree invariants of every BLAS and the TLAS (`Blas::validate`, `Tlas::validate`).
@@ -138,12 +142,27 @@ pub fn compare_modes(accel: &Accel, rays: &[Ray]) -> (Vec<Hit>, Vec<bool>) {
     first.expect("at least one mode")
 }
 
-/// BVH build from arbitrary triangles and instance transforms.
+/// BVH build from arbitrary triangles and instance transforms; then the
+/// instances move to the arbitrary transforms the rest of the input gives
+/// (`World::follow_instances`): the updated structure keeps the invariants
+/// and is the one a fresh build of the moved scene makes.
 pub fn bvh_build(data: &[u8]) {
     let mut input = Input::new(data);
     let (scene, settings) = scene_from(&mut input, 1020);
-    let world = World::new(scene, &settings);
+    let mut world = World::new(scene, &settings);
     check_accel(&world, &settings);
+    for inst in &mut world.scene.instances {
+        if input.is_empty() {
+            return;
+        }
+        inst.transform = affine_from(&mut input);
+    }
+    world.follow_instances();
+    check_accel(&world, &settings);
+    let fresh = World::new(world.scene.clone(), &settings);
+    assert_eq!(format!("{:?}", world.accel.tlas.nodes), format!("{:?}", fresh.accel.tlas.nodes), "moved TLAS");
+    assert_eq!(world.accel.tlas.instance_ids, fresh.accel.tlas.instance_ids);
+    assert_eq!(world.accel.lone_instance, fresh.accel.lone_instance);
 }
 
 /// Traversal of arbitrary rays through an arbitrary scene equals the brute

@@ -5,6 +5,7 @@
 pub mod blas;
 pub mod build;
 pub mod bvh;
+pub mod dynamic;
 pub mod ray;
 pub mod sbvh;
 pub mod tlas;
@@ -19,6 +20,7 @@ use rayon::prelude::*;
 pub use blas::Blas;
 pub use build::{BuildSettings, Builder};
 pub use bvh::{BvhStats, Node};
+pub use dynamic::{InstanceUpdate, UpdateCounters};
 pub use ray::{Hit, Ray, RayCost};
 pub use tlas::{AccelInstance, Tlas};
 
@@ -44,6 +46,8 @@ pub struct Accel {
     pub blas_build_time: Duration,
     /// What the BVHs were built with.
     pub settings: BuildSettings,
+    /// What the updates since the build changed (`set_instance_transforms`).
+    pub updates: UpdateCounters,
 }
 
 /// Totals for reports.
@@ -64,6 +68,7 @@ pub struct AccelStats {
     pub instances_in_tlas: usize,
     pub skips_tlas: bool,
     pub memory_bytes: usize,
+    pub updates: UpdateCounters,
 }
 
 impl Accel {
@@ -74,34 +79,48 @@ impl Accel {
         let start = Instant::now();
         let blases: Vec<Blas> = scene.meshes.par_iter().map(|m| Blas::build(m, &scene.materials, settings)).collect();
         let blas_build_time = start.elapsed();
-        let mut instances = Vec::with_capacity(scene.instances.len());
-        let mut ids = Vec::new();
-        for (i, inst) in scene.instances.iter().enumerate() {
-            let blas = &blases[inst.mesh as usize];
-            let a = AccelInstance::new(inst.mesh, inst.transform, blas.bounds());
-            if !blas.nodes.is_empty() && AccelInstance::is_invertible(&inst.transform) && !a.world_bounds.is_empty() {
-                ids.push(i as u32);
-            }
-            instances.push(a);
-        }
-        let tlas = Tlas::build(&instances, &ids, settings);
-        let lone_instance = match ids.as_slice() {
-            [only] if instances[*only as usize].identity => Some(*only),
-            _ => None,
-        };
-        let tlas_margin = ids.iter().map(|&i| instances[i as usize].ray_margin).fold(0.0, f32::max);
-        let tlas_depth_scale = ids.iter().map(|&i| instances[i as usize].depth_scale).fold(0.0, f32::max);
-        Accel {
+        let instances = scene
+            .instances
+            .iter()
+            .map(|inst| AccelInstance::new(inst.mesh, inst.transform, blases[inst.mesh as usize].bounds()))
+            .collect();
+        let mut accel = Accel {
             blases,
             instances,
-            tlas,
-            lone_instance,
-            tlas_margin,
-            tlas_depth_scale,
+            tlas: Tlas::build(&[], &[], settings),
+            lone_instance: None,
+            tlas_margin: 0.0,
+            tlas_depth_scale: 0.0,
             textures: scene.textures.clone(),
             blas_build_time,
             settings: *settings,
-        }
+            updates: UpdateCounters::default(),
+        };
+        accel.build_top_level();
+        accel
+    }
+
+    /// Builds the TLAS over the instances that can be hit (a mesh with
+    /// triangles, an invertible transform, non-empty world bounds) and what
+    /// traversal derives from it: the lone-identity-instance shortcut and
+    /// the largest ray margin and depth scale.
+    fn build_top_level(&mut self) {
+        let instances = &self.instances;
+        let ids: Vec<u32> = (0..instances.len() as u32)
+            .filter(|&i| {
+                let a = &instances[i as usize];
+                !self.blases[a.blas as usize].nodes.is_empty()
+                    && AccelInstance::is_invertible(&a.object_to_world)
+                    && !a.world_bounds.is_empty()
+            })
+            .collect();
+        self.tlas = Tlas::build(instances, &ids, &self.settings);
+        self.lone_instance = match ids.as_slice() {
+            [only] if instances[*only as usize].identity => Some(*only),
+            _ => None,
+        };
+        self.tlas_margin = ids.iter().map(|&i| instances[i as usize].ray_margin).fold(0.0, f32::max);
+        self.tlas_depth_scale = ids.iter().map(|&i| instances[i as usize].depth_scale).fold(0.0, f32::max);
     }
 
     /// The culling allowances for `ray`, which every traversal mode applies
@@ -151,6 +170,7 @@ impl Accel {
                 + self.tlas.nodes.len() * std::mem::size_of::<Node>()
                 + self.tlas.wide.memory_bytes()
                 + self.instances.len() * std::mem::size_of::<AccelInstance>(),
+            updates: self.updates,
         }
     }
 

@@ -53,8 +53,7 @@ impl AccelInstance {
 
     /// Whether the transform can be inverted (a usable instance).
     pub fn is_invertible(object_to_world: &Affine3A) -> bool {
-        let det = object_to_world.matrix3.determinant();
-        det.is_finite() && det != 0.0 && object_to_world.translation.is_finite()
+        crate::scene::Instance::places_anything(object_to_world)
     }
 
     /// The ray in object space (lecture slide 50). The direction is not

@@ -122,6 +122,12 @@ impl Tracer {
         self.threads
     }
 
+    /// Runs `f` on the render pool (blocking), e.g. to update the world
+    /// between frames with all threads.
+    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        self.pool.install(f)
+    }
+
     /// Replaces the pool (a job still running finishes on the old one).
     pub fn set_threads(&mut self, threads: usize) -> Result<(), String> {
         let pool = build_pool(threads)?;

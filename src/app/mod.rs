@@ -13,6 +13,7 @@ pub mod fly_camera;
 pub mod jobs;
 pub mod loader;
 pub mod overlay;
+pub mod playback;
 pub mod present;
 pub mod report;
 pub mod window;
@@ -27,8 +28,14 @@ use raypack::config::{CliOverrides, Config};
 /// What `raypack view` was asked to do.
 #[derive(Clone, Debug)]
 pub struct ViewOptions {
-    /// A .gltf/.glb file to load after start (the default scene shows meanwhile).
+    /// A .gltf/.glb file to load after start (the embedded scene shows meanwhile).
     pub scene: Option<PathBuf>,
+    /// The embedded scene shown at start (`default` or `swarm`).
+    pub embedded: String,
+    /// Start the animation of the scene given (file or embedded) at `time`
+    /// seconds, of this animation (index or name; default the first).
+    pub animation: Option<String>,
+    pub time: Option<f32>,
     /// Defaults, config file and command line, already merged.
     pub config: Config,
     /// Exit after this many presented frames (for automation).
@@ -42,8 +49,16 @@ pub struct ViewOptions {
 /// The `raypack view` command line (also what plain `raypack` runs).
 #[derive(clap::Args, Clone, Debug, Default)]
 pub struct ViewArgs {
-    /// A .gltf or .glb scene to open (`default` or nothing: the embedded default scene).
+    /// A .gltf or .glb scene to open (`default` or nothing: the embedded
+    /// default scene; `swarm`: the embedded stress scene of moving instances).
     pub scene: Option<PathBuf>,
+    /// Start the scene's animation at this time (seconds); animations play
+    /// from 0 without it.
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::cli::parse_time)]
+    pub time: Option<f32>,
+    /// The animation to play: an index or a name (default: the first).
+    #[arg(long)]
+    pub animation: Option<String>,
     /// Window width in logical pixels (overrides the config).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=16384))]
     pub width: Option<u32>,
@@ -72,8 +87,21 @@ pub fn run_cli(args: ViewArgs) -> anyhow::Result<()> {
     let mut config = Config::load(args.config.as_deref())?;
     config.apply(&CliOverrides { width: args.width, height: args.height, builder: args.builder });
     let scene = raypack::scene::scene_file(args.scene.as_deref()).map(Path::to_path_buf);
+    let embedded = match (&scene, &args.scene) {
+        (None, Some(name)) => name.to_string_lossy().into_owned(),
+        _ => "default".to_string(),
+    };
     let report = args.report.as_deref().map(raypack::bench::error::load_report).transpose()?;
-    run(ViewOptions { scene, config, frames: args.frames, screenshot: args.screenshot, report })
+    run(ViewOptions {
+        scene,
+        embedded,
+        animation: args.animation,
+        time: args.time,
+        config,
+        frames: args.frames,
+        screenshot: args.screenshot,
+        report,
+    })
 }
 
 /// Opens the viewer and runs until the window closes.

@@ -14,9 +14,12 @@ use egui::{Color32, RichText, Ui};
 
 use raypack::accel::{AccelStats, Builder};
 use raypack::config::{Action, KeyBindings, LightConfig, Upscale, ViewConfig};
-use raypack::render::{Breakdown, DebugView, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World};
+use raypack::render::{
+    Breakdown, DebugView, FrameUpdate, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World,
+};
 
 use super::loader::LoadStatus;
+use super::playback::{Playback, SPEEDS};
 
 /// Everything the user can change from the overlay or the keyboard.
 #[derive(Clone, Debug, PartialEq)]
@@ -79,6 +82,8 @@ pub struct Facts<'a> {
     pub input_latency: Option<Duration>,
     /// Main-thread time of the last redraw (egui and presentation).
     pub present_ms: f64,
+    /// The last posing of the world at the animation's time.
+    pub update: Option<&'a FrameUpdate>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -213,7 +218,13 @@ impl Overlay {
     }
 
     /// Draws the overlay; returns what the user asked for.
-    pub fn ui(&mut self, ui: &mut Ui, controls: &mut Controls, facts: &Facts<'_>) -> Vec<Command> {
+    pub fn ui(
+        &mut self,
+        ui: &mut Ui,
+        controls: &mut Controls,
+        playback: &mut Playback,
+        facts: &Facts<'_>,
+    ) -> Vec<Command> {
         let mut commands = Vec::new();
         let now = Instant::now();
         self.notices_window(ui.ctx());
@@ -236,6 +247,9 @@ impl Overlay {
                     egui::CollapsingHeader::new("Rendering").show(ui, |ui| rendering(ui, controls, facts));
                     egui::CollapsingHeader::new("Camera")
                         .show(ui, |ui| camera(ui, facts, self.copied.as_deref(), &mut commands));
+                    egui::CollapsingHeader::new("Animation")
+                        .default_open(!playback.clips.is_empty())
+                        .show(ui, |ui| animation(ui, playback, facts));
                     egui::CollapsingHeader::new("Scene").show(ui, |ui| scene(ui, facts, &mut commands));
                     egui::CollapsingHeader::new("Keys").show(ui, |ui| keys(ui, facts.keys));
                 });
@@ -526,6 +540,39 @@ fn camera(ui: &mut Ui, facts: &Facts<'_>, copied: Option<&str>, commands: &mut V
             commands.push(Command::SelectCamera(i));
         }
     }
+}
+
+fn animation(ui: &mut Ui, p: &mut Playback, facts: &Facts<'_>) {
+    if p.clips.is_empty() {
+        ui.weak("the scene does not move");
+        return;
+    }
+    let shown = format!("{} ({:.2} s)", p.clips[p.clip].0, p.clips[p.clip].1);
+    egui::ComboBox::from_label("animation").selected_text(shown).show_ui(ui, |ui| {
+        for (i, (name, d)) in p.clips.iter().enumerate() {
+            ui.selectable_value(&mut p.clip, i, format!("{name} ({d:.2} s)"));
+        }
+    });
+    ui.horizontal(|ui| {
+        let label = if p.playing { "Pause" } else { "Play" };
+        if ui.button(format!("{label} ({})", facts.keys.label(Action::TogglePlayback))).clicked() {
+            p.playing ^= true;
+        }
+        ui.add(egui::Slider::new(&mut p.speed, SPEEDS).logarithmic(true).text("speed"));
+    });
+    let end = p.duration().max(1e-3);
+    ui.add(egui::Slider::new(&mut p.time, 0.0..=end).text("time (s)").fixed_decimals(2));
+    if let Some(u) = facts.update {
+        ui.weak(format!(
+            "last update: {} instances moved, scene {:.2} ms, TLAS {} {:.2} ms",
+            u.moved,
+            u.update.as_secs_f64() * 1e3,
+            if u.tlas_rebuilt { "rebuilt" } else { "kept" },
+            u.rebuild.as_secs_f64() * 1e3
+        ));
+    }
+    let c = facts.accel.updates;
+    ui.weak(format!("since load: {} updates, {} TLAS rebuilds", c.updates, c.tlas_rebuilds));
 }
 
 fn scene(ui: &mut Ui, facts: &Facts<'_>, commands: &mut Vec<Command>) {

@@ -26,13 +26,14 @@ use winit::window::{Window, WindowId};
 
 use raypack::accel::AccelStats;
 use raypack::config::{Action, Config, LightConfig};
-use raypack::render::{DebugView, Frame, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
+use raypack::render::{DebugView, Frame, FrameUpdate, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
 use raypack::scene::{Camera, Light, Scene, HEADLIGHT_NAME};
 
 use super::fly_camera::{FlyCamera, MoveInput};
 use super::jobs::{jitter, AutoScale, Job, Tracer, ViewKey};
 use super::loader::{self, Loader};
 use super::overlay::{self, Command, Controls, Facts, Level, Overlay, Refinement};
+use super::playback::Playback;
 use super::present::{EguiFrame, PresentParams, Presenter, FRAME_FORMAT};
 use super::ViewOptions;
 
@@ -114,6 +115,15 @@ pub struct App {
     motion_key: (u64, Camera, RenderSettings),
     last_motion: Instant,
 
+    playback: Playback,
+    /// The (animation, time) the world is posed at; None: as loaded.
+    posed: Option<(usize, f32)>,
+    /// The last posing's cost, for the overlay.
+    last_update: Option<FrameUpdate>,
+    last_animation_tick: Instant,
+    /// `--animation`/`--time` for the scene named on the command line, until it is shown.
+    start_pose: Option<(Option<String>, f32)>,
+
     shown: Option<Shown>,
     failed: Option<ViewKey>,
     stats: Option<RenderStats>,
@@ -143,7 +153,8 @@ pub struct App {
 
 impl App {
     pub fn new(opts: ViewOptions, proxy: EventLoopProxy<Wake>) -> anyhow::Result<App> {
-        let ViewOptions { scene, config, frames, screenshot, report } = opts;
+        let ViewOptions { scene, embedded, animation, time, config, frames, screenshot, report } = opts;
+        let file_given = scene.is_some();
         let wake: Arc<dyn Fn() + Send + Sync> = {
             let proxy = proxy.clone();
             Arc::new(move || {
@@ -157,9 +168,12 @@ impl App {
         overlay.report = report;
 
         let started = Instant::now();
-        let world = World::new(raypack::scene::procedural::default_scene(), &config.bvh.settings());
+        let start_scene = raypack::scene::procedural::embedded(&embedded)
+            .ok_or_else(|| anyhow!("no embedded scene named {embedded:?}"))?;
+        let world = World::new(start_scene, &config.bvh.settings());
         log::info!(
-            "default scene ready: {} triangles, built in {:.0} ms",
+            "{} ready: {} triangles, built in {:.0} ms",
+            world.scene.name,
             world.scene.instanced_triangle_count(),
             started.elapsed().as_secs_f64() * 1e3
         );
@@ -177,7 +191,21 @@ impl App {
         let controls =
             Controls { render: config.render.clone(), view: config.view.clone(), lights: config.lights.clone() };
         let plan = RenderPlan::new(&current.world, &controls.render);
+        let mut start_pose = match (animation, time) {
+            (None, None) => None,
+            (animation, t) => Some((animation, t.unwrap_or(0.0))),
+        };
+        let playback = if !file_given {
+            new_playback(&current.world.scene, &mut start_pose, &mut overlay)
+        } else {
+            Playback::new(&current.world.scene, 0, 0.0)
+        };
         Ok(App {
+            playback,
+            posed: None,
+            last_update: None,
+            last_animation_tick: now,
+            start_pose,
             frames_limit: frames,
             screenshot,
             proxy,
@@ -494,6 +522,8 @@ impl App {
                     let (path, camera_index) = (self.current.path.clone(), self.current.camera_index);
                     self.current = Current::new(loaded.world, self.next_id, path, &self.controls.lights);
                     self.current.camera_index = camera_index;
+                    // Built at rest: pose it again at the animation's time.
+                    self.posed = None;
                     self.request_redraw();
                     return;
                 }
@@ -502,6 +532,9 @@ impl App {
                     self.overlay.notify(Level::Warning, format!("{name}: {w}"));
                 }
                 self.current = Current::new(loaded.world, self.next_id, Some(loaded.path), &self.controls.lights);
+                self.playback = new_playback(&self.current.world.scene, &mut self.start_pose, &mut self.overlay);
+                self.posed = None;
+                self.last_update = None;
                 self.fly = FlyCamera::new(self.current.start_camera(), self.current.diagonal, &self.config.camera);
                 self.shown = None;
                 self.failed = None;
@@ -591,6 +624,43 @@ impl App {
         self.fly.update(&input, dt);
     }
 
+    /// Advances the animation's clock and, when no frame holds the world,
+    /// poses the world at it (on the render pool): moved instances, the
+    /// TLAS, cameras and lights. A camera chosen from the scene that the
+    /// user has not moved away from follows its animated node.
+    fn tick_animation(&mut self, now: Instant) {
+        let dt = now.duration_since(self.last_animation_tick).as_secs_f32().min(0.1);
+        self.last_animation_tick = now;
+        // The clock starts once the start time has been shown.
+        if self.posed.is_some() {
+            self.playback.advance(dt);
+        }
+        let Some((clip, t)) = self.playback.pose() else { return };
+        if self.posed == Some((clip, t)) {
+            return;
+        }
+        // A frame in flight holds the world: pose it on a later turn.
+        let Some(world) = Arc::get_mut(&mut self.current.world) else { return };
+        let (cameras, lights) = (world.scene.cameras.clone(), world.scene.lights.clone());
+        let update = self.tracer.install(|| world.set_time(clip, t));
+        self.posed = Some((clip, t));
+        let followed = self.current.camera_index.and_then(|i| Some((cameras.get(i)?, world.scene.cameras.get(i)?)));
+        if let Some((before, after)) = followed {
+            if self.fly.camera() == before && before != after {
+                self.fly.set_camera(after.clone());
+            }
+        }
+        if update.moved > 0 || world.scene.cameras != cameras || world.scene.lights != lights {
+            self.current.accel = world.accel.stats();
+            self.next_id += 1;
+            self.current.id = self.next_id;
+        }
+        if self.last_update.is_none() {
+            log::info!("first pose of {} at {t:.2} s: {}", self.current.world.scene.name, describe_pose(&update));
+        }
+        self.last_update = Some(update);
+    }
+
     fn moving_keys_held(&self) -> bool {
         [Action::Forward, Action::Back, Action::Left, Action::Right, Action::Up, Action::Down]
             .iter()
@@ -622,6 +692,8 @@ impl App {
             if let Some(world) = Arc::get_mut(&mut self.current.world) {
                 world.scene.lights = apply_lights(&self.current.base_lights, &self.controls.lights);
                 self.current.lights = self.controls.lights.clone();
+                // The base lights are the loaded ones: move them to the animation's time again.
+                self.posed = None;
                 self.next_id += 1;
                 self.current.id = self.next_id;
             }
@@ -696,6 +768,10 @@ impl App {
                 Action::ToggleAccumulation => self.controls.view.accumulate ^= true,
                 Action::ToggleAutoScale => self.controls.view.auto_scale ^= true,
                 Action::ToggleOverlay => self.overlay.visible ^= true,
+                Action::TogglePlayback if self.playback.pose().is_some() => {
+                    self.playback.playing ^= true;
+                    log::info!("animation {}", if self.playback.playing { "playing" } else { "paused" });
+                }
                 Action::FrameScene => self.command(event_loop, Command::FrameScene),
                 Action::NextCamera => {
                     let n = self.current.world.scene.cameras.len();
@@ -822,6 +898,8 @@ impl App {
             config,
             input_latency,
             last_redraw,
+            playback,
+            last_update,
             ..
         } = self;
         let Some(gfx) = gfx.as_mut() else { return };
@@ -845,10 +923,11 @@ impl App {
             keys: &config.keys,
             input_latency: *input_latency,
             present_ms: last_redraw.as_secs_f64() * 1e3,
+            update: last_update.as_ref(),
         };
         let input = gfx.egui_state.take_egui_input(&gfx.window);
         let mut commands = Vec::new();
-        let output = gfx.egui_ctx.run_ui(input, |ui| commands = overlay.ui(ui, controls, &facts));
+        let output = gfx.egui_ctx.run_ui(input, |ui| commands = overlay.ui(ui, controls, playback, &facts));
         gfx.egui_state.handle_platform_output(&gfx.window, output.platform_output);
         let primitives = gfx.egui_ctx.tessellate(output.shapes, output.pixels_per_point);
         let screen = egui_wgpu::ScreenDescriptor {
@@ -925,6 +1004,15 @@ impl App {
                 self.input_latency.map_or("-".into(), |d| format!("{:.0} ms", d.as_secs_f64() * 1e3)),
                 self.cancelled
             );
+            if let (Some((clip, t)), Some(u)) = (self.playback.pose(), &self.last_update) {
+                log::info!(
+                    "animation \"{}\" at {t:.2} s ({}): last pose {}; {} TLAS rebuilds since load",
+                    self.playback.clips[clip].0,
+                    if self.playback.playing { "playing" } else { "paused" },
+                    describe_pose(u),
+                    self.current.accel.updates.tlas_rebuilds
+                );
+            }
             self.last_log = (now, self.presented);
             self.redraw_time = (Duration::ZERO, 0);
         }
@@ -1026,6 +1114,7 @@ impl ApplicationHandler<Wake> for App {
         self.tick_camera(now);
         self.collect_frame(now);
         self.sync_controls(now);
+        self.tick_animation(now);
         self.schedule(now);
         if self.egui_repaint_at.is_some_and(|t| t <= now) {
             self.egui_repaint_at = None;
@@ -1033,8 +1122,8 @@ impl ApplicationHandler<Wake> for App {
         }
         let mut wake = self.egui_repaint_at;
         let mut soonest = |t: Instant| wake = Some(wake.map_or(t, |w| w.min(t)));
-        if self.moving_keys_held() {
-            // Keep integrating the movement while keys are held.
+        if self.moving_keys_held() || self.playback.playing {
+            // Keep integrating the movement (or the animation's clock).
             soonest(now + Duration::from_millis(8));
         }
         if self.loader.status().is_some() {
@@ -1064,6 +1153,41 @@ impl Current {
         let scene: &Scene = &self.world.scene;
         scene.cameras.first().cloned().unwrap_or_else(|| Camera::framing(&self.world.accel.bounds()))
     }
+}
+
+/// Playback of a newly shown scene: from the command line's `--animation`
+/// and `--time` the first time (a missing animation is a warning), else
+/// its first animation from 0.
+fn new_playback(scene: &Scene, start: &mut Option<(Option<String>, f32)>, overlay: &mut Overlay) -> Playback {
+    let (clip, t) = match start.take() {
+        None => (0, 0.0),
+        Some((None, t)) => (0, t),
+        Some((Some(key), t)) => match scene.find_animation(&key) {
+            Some(clip) => (clip, t),
+            None => {
+                let text = format!("{} has no animation {key:?}; playing the first", scene.name);
+                log::warn!("{text}");
+                overlay.notify(Level::Warning, text);
+                (0, t)
+            }
+        },
+    };
+    let p = Playback::new(scene, clip, t);
+    if let Some((clip, t)) = p.pose() {
+        log::info!("playing animation \"{}\" ({:.2} s) from {t:.2} s", p.clips[clip].0, p.duration());
+    }
+    p
+}
+
+/// "N instances moved, TLAS rebuilt in X ms" for the log.
+fn describe_pose(u: &FrameUpdate) -> String {
+    format!(
+        "{} instances moved, update {:.2} ms, TLAS {} ({:.2} ms)",
+        u.moved,
+        u.update.as_secs_f64() * 1e3,
+        if u.tlas_rebuilt { "rebuilt" } else { "kept" },
+        u.rebuild.as_secs_f64() * 1e3
+    )
 }
 
 /// The lights to render: the loaded ones scaled, without the headlight if it is off.

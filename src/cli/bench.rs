@@ -102,6 +102,8 @@ pub struct BenchArgs {
     /// SBVH spatial-split threshold (see `raypack stats --help`).
     #[arg(long, default_value_t = raypack::accel::build::DEFAULT_SPLIT_ALPHA, value_parser = super::parse_unit)]
     pub split_alpha: f32,
+    #[command(flatten)]
+    pub time: super::TimeArgs,
     /// Run time against error instead: sweep every renderer knob one at a
     /// time, compare each image with an f64 reference image (FLIP, PSNR)
     /// and its rays with the f64 reference, and write --report DIR
@@ -251,7 +253,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let scene = load_scene(&args, path, geometry_only)?;
         for &builder in &builders {
             let settings = BuildSettings { builder, split_alpha: args.split_alpha, ..Default::default() };
-            let world = World::new(scene.clone(), &settings);
+            let mut world = World::new(scene.clone(), &settings);
+            if let Some(u) = args.time.apply(&mut world)? {
+                println!("{}: {}", world.scene.name, super::describe_update(&u));
+            }
             let name =
                 if builders.len() > 1 { format!("{} [{builder}]", world.scene.name) } else { world.scene.name.clone() };
             let tree = bench::TreeReport::new(&world.scene.name, &world);
@@ -336,7 +341,9 @@ fn scene_paths(args: &BenchArgs) -> Vec<PathBuf> {
 
 /// Loads a scene (opaque with `geometry_only`, lit by --light) and builds it.
 fn load_world(args: &BenchArgs, path: &std::path::Path, geometry_only: bool) -> Result<World> {
-    Ok(World::new(load_scene(args, path, geometry_only)?, &BuildSettings::default()))
+    let mut world = World::new(load_scene(args, path, geometry_only)?, &BuildSettings::default());
+    args.time.apply(&mut world)?;
+    Ok(world)
 }
 
 /// Loads a scene, opaque with `geometry_only`, lit by --light.

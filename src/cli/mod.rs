@@ -12,7 +12,7 @@ use clap::{Args, Parser, Subcommand};
 use glam::Vec3;
 
 use raypack::accel::{BuildSettings, Builder};
-use raypack::render::{DebugView, Mode, Modes, RayOrder, RenderSettings, SpawnOffset, World};
+use raypack::render::{DebugView, FrameUpdate, Mode, Modes, RayOrder, RenderSettings, SpawnOffset, World};
 use raypack::scene::{self, Camera, LoadOptions, Scene};
 
 #[derive(Parser, Debug)]
@@ -55,7 +55,8 @@ pub fn run(cli: Cli) -> Result<()> {
 /// The scene to load: a .gltf/.glb path, or the embedded default scene.
 #[derive(Args, Debug, Clone)]
 pub struct SceneArgs {
-    /// A .gltf or .glb file; `default` or nothing: the embedded default scene.
+    /// A .gltf or .glb file; `default` or nothing: the embedded default
+    /// scene; `swarm`: the embedded stress scene of moving instances.
     pub scene: Option<PathBuf>,
     /// Allow buffer and image URIs outside the scene's folder.
     #[arg(long)]
@@ -68,6 +69,61 @@ pub struct SceneArgs {
     pub bins: u32,
     #[command(flatten)]
     pub bvh: BvhArgs,
+    #[command(flatten)]
+    pub time: TimeArgs,
+}
+
+/// The animation time, shared by every command that traces a scene.
+#[derive(Args, Debug, Clone, Default)]
+pub struct TimeArgs {
+    /// Pose the scene at this time (seconds) of its animation (animations
+    /// loop); without it the scene is traced as loaded (its rest pose).
+    #[arg(long, allow_hyphen_values = true, value_parser = parse_time)]
+    pub time: Option<f32>,
+    /// The animation `--time` plays: an index or a name (default: the first).
+    #[arg(long, requires = "time")]
+    pub animation: Option<String>,
+}
+
+impl TimeArgs {
+    /// The animation and time asked for, checked against the scene (None without --time).
+    pub fn pose(&self, scene: &Scene) -> Result<Option<(usize, f32)>> {
+        let Some(t) = self.time else { return Ok(None) };
+        let clips = scene.animations();
+        if clips.is_empty() {
+            log::warn!("{} has no animations: --time {t} changes nothing", scene.name);
+        }
+        let clip = match &self.animation {
+            None => 0,
+            Some(key) => match scene.find_animation(key) {
+                Some(i) => i,
+                None => {
+                    let names: Vec<String> =
+                        clips.iter().enumerate().map(|(i, (n, d))| format!("{i} \"{n}\" ({d:.2} s)")).collect();
+                    bail!(
+                        "no animation {key:?} in {} (animations: {})",
+                        scene.name,
+                        if names.is_empty() { "none".into() } else { names.join(", ") }
+                    )
+                }
+            },
+        };
+        Ok(Some((clip, t)))
+    }
+
+    /// Poses `world` at --time (nothing without it).
+    pub fn apply(&self, world: &mut World) -> Result<Option<FrameUpdate>> {
+        Ok(self.pose(&world.scene)?.map(|(clip, t)| world.set_time(clip, t)))
+    }
+}
+
+/// A finite time in seconds.
+pub fn parse_time(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(t) if t.is_finite() => Ok(t),
+        Ok(t) => Err(format!("{t} is not a finite time")),
+        Err(e) => Err(format!("not a number: {e}")),
+    }
 }
 
 /// The BLAS builder choice, shared by every command that builds a BVH.
@@ -118,7 +174,8 @@ impl SceneArgs {
         b.build().context("cannot start the thread pool")?.install(f)
     }
 
-    /// Loads and builds; returns the world and the load time in seconds.
+    /// Loads and builds (at rest: pose it with `time`); returns the world
+    /// and the load time in seconds.
     pub fn world(&self) -> Result<(World, f64)> {
         let start = Instant::now();
         let scene = self.load()?;
@@ -138,7 +195,7 @@ pub fn load_scene(path: Option<&Path>, allow_outside_uris: bool) -> Result<Scene
             }
             Ok(scene)
         }
-        None => Ok(scene::procedural::default_scene()),
+        None => Ok(scene::embedded_scene(path).expect("not a file: an embedded scene")),
     }
 }
 
@@ -293,11 +350,26 @@ fn parse_vec3(s: &str) -> Result<Vec3, String> {
     }
 }
 
+/// The line that reports posing a world at --time.
+pub fn describe_update(u: &FrameUpdate) -> String {
+    format!(
+        "pose: {} instances moved, TLAS {}, update {:.3} ms, rebuild {:.3} ms",
+        u.moved,
+        if u.tlas_rebuilt { "rebuilt" } else { "kept" },
+        u.update.as_secs_f64() * 1e3,
+        u.rebuild.as_secs_f64() * 1e3
+    )
+}
+
 /// `raypack stats`.
 fn stats(args: SceneArgs) -> Result<()> {
     args.with_pool(|| {
-        let (world, load) = args.world()?;
+        let (mut world, load) = args.world()?;
+        let update = args.time.apply(&mut world)?;
         print!("{}", describe(&world, load, args.scene.as_deref()));
+        if let Some(u) = update {
+            println!("{}", describe_update(&u));
+        }
         Ok(())
     })
 }
@@ -353,6 +425,16 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
         a.tlas.sah_cost,
         a.tlas.build_time.as_secs_f64() * 1e3,
         if a.skips_tlas { " (skipped: one identity instance)" } else { "" }
+    ));
+    let clips = s.animations();
+    if !clips.is_empty() {
+        let names: Vec<String> =
+            clips.iter().enumerate().map(|(i, (n, d))| format!("{i} \"{n}\" ({d:.2} s)")).collect();
+        line(format!("animations: {}", names.join(", ")));
+    }
+    line(format!(
+        "updates: {} (instances moved {}, TLAS rebuilds {})",
+        a.updates.updates, a.updates.instances_moved, a.updates.tlas_rebuilds
     ));
     line(format!(
         "memory: {:.1} MiB acceleration structure; load {:.0} ms, build {:.0} ms",

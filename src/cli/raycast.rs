@@ -61,7 +61,10 @@ pub fn run(args: RaycastArgs) -> Result<()> {
         if args.geometry_only {
             bench::make_geometry_only(&mut scene);
         }
-        let world = World::new(scene, &args.scene.build_settings());
+        let mut world = World::new(scene, &args.scene.build_settings());
+        if let Some(u) = args.scene.time.apply(&mut world)? {
+            log::info!("{}", super::describe_update(&u));
+        }
         if let (Some(out), Some(kind)) = (&args.write_rays, args.kind) {
             let settings = args.opts.settings()?;
             let camera = args.camera.camera(&world.scene)?;

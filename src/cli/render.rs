@@ -6,7 +6,9 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use raypack::reference::Reference;
-use raypack::render::{render_samples, RayKind, RayQueries, RenderPlan, RenderSettings, RenderStats, World};
+use raypack::render::{
+    render_samples, FrameUpdate, RayKind, RayQueries, RenderPlan, RenderSettings, RenderStats, World,
+};
 use serde_json::{json, Value};
 
 use super::{CameraArgs, RenderOpts, SceneArgs};
@@ -44,7 +46,9 @@ pub struct RenderArgs {
 pub fn run(args: RenderArgs) -> Result<()> {
     let settings = args.opts.settings()?;
     args.scene.with_pool(|| {
-        let (world, load) = args.scene.world()?;
+        let (mut world, load) = args.scene.world()?;
+        let pose = args.scene.time.pose(&world.scene)?;
+        let update = pose.map(|(clip, t)| world.set_time(clip, t));
         let camera = args.camera.camera(&world.scene)?;
         let plan = RenderPlan::new(&world, &settings);
         for r in &plan.reasons {
@@ -88,7 +92,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         let stats = runs.swap_remove(runs.len() / 2);
         frame.save_png(&args.out, args.exposure).with_context(|| format!("cannot write {}", args.out.display()))?;
         if let Some(path) = &args.json {
-            let report = frame_report(&world, &camera.name, &settings, &stats);
+            let report = frame_report(&world, &camera.name, &settings, &stats, pose.zip(update.as_ref()));
             let text = serde_json::to_string_pretty(&report).context("cannot serialise the frame report")?;
             std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))?;
         }
@@ -106,14 +110,35 @@ pub fn run(args: RenderArgs) -> Result<()> {
             settings.height,
             stats.summary()
         );
+        if let Some(u) = &update {
+            println!("{}", super::describe_update(u));
+        }
         Ok(())
     })
 }
 
-/// The JSON of `--json`: the breakdown's fields at the top level, then rays
-/// per kind, the settings and the machine.
-fn frame_report(world: &World, camera: &str, settings: &RenderSettings, stats: &RenderStats) -> Value {
+/// The JSON of `--json`: the breakdown's fields at the top level (with
+/// `update_ms` and `rebuild_ms` of posing the world at --time, 0 without),
+/// then rays per kind, the animation, the settings and the machine.
+fn frame_report(
+    world: &World,
+    camera: &str,
+    settings: &RenderSettings,
+    stats: &RenderStats,
+    posed: Option<((usize, f32), &FrameUpdate)>,
+) -> Value {
     let b = stats.breakdown();
+    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+    let update = posed.map(|(_, u)| u);
+    let animation = match posed {
+        Some(((clip, t), u)) => json!({
+            "name": world.scene.animations().get(clip).map(|(n, _)| n.clone()),
+            "time": t,
+            "instances_moved": u.moved,
+            "tlas_rebuilt": u.tlas_rebuilt,
+        }),
+        None => Value::Null,
+    };
     let rays: serde_json::Map<String, Value> =
         RayKind::ALL.iter().map(|k| (k.name().to_string(), json!(stats.rays[k.index()]))).collect();
     json!({
@@ -124,11 +149,15 @@ fn frame_report(world: &World, camera: &str, settings: &RenderSettings, stats: &
         "shade_ms": b.shade_ms,
         "generate_ms": b.generate_ms,
         "other_ms": b.other_ms,
+        "update_ms": update.map_or(0.0, |u| ms(u.update)),
+        "rebuild_ms": update.map_or(0.0, |u| ms(u.rebuild)),
         "trace_ms_by_kind": RayKind::ALL.iter().map(|k| (k.name().to_string(),
             json!(stats.trace_time[k.index()].as_secs_f64() * 1e3 / stats.threads.max(1) as f64)))
             .collect::<serde_json::Map<String, Value>>(),
         "rays": rays,
         "mrays_per_s": stats.mrays_per_s(),
+        "animation": animation,
+        "updates": world.accel.updates,
         "settings": settings,
         "machine": {
             "cpu": cpu_model(),

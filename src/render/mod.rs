@@ -18,6 +18,8 @@ pub mod tiles;
 
 use std::time::{Duration, Instant};
 
+use glam::Affine3A;
+
 use crate::accel::{Accel, BuildSettings};
 use crate::scene::Scene;
 
@@ -48,4 +50,45 @@ impl World {
         let instance_errors = accel.instances.iter().map(shade::InstanceError::new).collect();
         World { scene, accel, build_time, instance_errors }
     }
+
+    /// Poses the world at time `t` (seconds) of animation `clip` (see
+    /// `Scene::set_time`): the scene moves, then the acceleration structure
+    /// follows ([`World::follow_instances`]).
+    pub fn set_time(&mut self, clip: usize, t: f32) -> FrameUpdate {
+        let start = Instant::now();
+        self.scene.set_time(clip, t);
+        let update = start.elapsed();
+        FrameUpdate { update, ..self.follow_instances() }
+    }
+
+    /// Brings the acceleration structure (and the per-instance error terms)
+    /// to the scene's instance transforms after they changed
+    /// (`Accel::set_instance_transforms`: nothing is rebuilt if none did).
+    pub fn follow_instances(&mut self) -> FrameUpdate {
+        let start = Instant::now();
+        let transforms: Vec<Affine3A> = self.scene.instances.iter().map(|i| i.transform).collect();
+        let u = self.accel.set_instance_transforms(&transforms);
+        for &i in &u.moved {
+            self.instance_errors[i as usize] = shade::InstanceError::new(&self.accel.instances[i as usize]);
+        }
+        FrameUpdate {
+            update: Duration::ZERO,
+            rebuild: start.elapsed(),
+            moved: u.moved.len(),
+            tlas_rebuilt: u.tlas_rebuilt,
+        }
+    }
+}
+
+/// What posing a world at a time cost and changed ([`World::set_time`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameUpdate {
+    /// The scene side: animation and node hierarchy to instance
+    /// transforms, cameras and lights.
+    pub update: Duration,
+    /// The acceleration structure: moved instances and the TLAS rebuild.
+    pub rebuild: Duration,
+    /// Instances whose transform changed.
+    pub moved: usize,
+    pub tlas_rebuilt: bool,
 }

@@ -4,6 +4,7 @@
 //! acceleration structure is built from it, and the renderer reads it.
 //! Everything is in linear units; colors are linear RGB.
 
+pub mod animation;
 pub mod camera;
 pub mod import;
 pub mod material;
@@ -14,6 +15,7 @@ use std::path::Path;
 
 use glam::{Affine3A, Vec2, Vec3, Vec4};
 
+pub use animation::Motion;
 pub use camera::Camera;
 pub use import::{load, load_from_bytes, LoadError, LoadOptions};
 pub use material::{AlphaMode, Material, TextureRef, UvTransform};
@@ -37,12 +39,25 @@ pub struct Scene {
     pub lights_from_file: bool,
     /// Non-fatal problems met while loading (skipped primitives, dropped triangles...).
     pub warnings: Vec<String>,
+    /// How the scene moves ([`Scene::set_time`]); None: it does not.
+    pub motion: Option<Motion>,
 }
 
-/// The scene file a command-line path names: None for the embedded
-/// default scene (no path, or `default` unless a file of that name exists).
+/// The scene file a command-line path names: None for an embedded scene
+/// (no path, or the name of one, `default` or `swarm`, unless a file of
+/// that name exists).
 pub fn scene_file(path: Option<&Path>) -> Option<&Path> {
-    path.filter(|p| p.as_os_str() != "default" || p.exists())
+    path.filter(|p| p.exists() || !procedural::EMBEDDED.iter().any(|(name, _)| p.as_os_str() == *name))
+}
+
+/// The embedded scene a command-line path names (see [`scene_file`]): the
+/// default scene for no path; None for a file.
+pub fn embedded_scene(path: Option<&Path>) -> Option<Scene> {
+    match path {
+        None => Some(procedural::default_scene()),
+        Some(p) if scene_file(Some(p)).is_none() => procedural::embedded(p.to_str()?),
+        Some(_) => None,
+    }
 }
 
 /// One mesh: all primitives of a glTF mesh merged into one triangle list
@@ -93,6 +108,14 @@ pub struct Instance {
     pub name: String,
 }
 
+impl Instance {
+    /// Whether a transform can place anything: finite and not singular.
+    pub fn places_anything(m: &Affine3A) -> bool {
+        let d = m.matrix3.determinant();
+        d != 0.0 && d.is_finite() && m.translation.is_finite()
+    }
+}
+
 /// KHR_lights_punctual light, in world space.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Light {
@@ -119,11 +142,12 @@ pub enum LightKind {
 }
 
 impl Scene {
-    /// World-space bounds of all instances.
+    /// World-space bounds of all instances (but those an animation has made
+    /// singular, which place nothing).
     pub fn bounds(&self) -> Aabb {
         let mesh_bounds: Vec<Aabb> = self.meshes.iter().map(Mesh::bounds).collect();
         let mut b = Aabb::EMPTY;
-        for inst in &self.instances {
+        for inst in self.instances.iter().filter(|i| Instance::places_anything(&i.transform)) {
             b = b.union(&mesh_bounds[inst.mesh as usize].transformed(&inst.transform));
         }
         b

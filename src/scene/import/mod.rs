@@ -33,6 +33,11 @@
 //! - KHR_lights_punctual lights and perspective cameras are placed by their
 //!   nodes; orthographic cameras are skipped with a warning. Without lights
 //!   in the file the documented defaults are added.
+//! - Animations (translation, rotation and scale channels) become
+//!   [`Motion::Keyframed`] over the walked node tree, so
+//!   [`Scene::set_time`] moves instances, cameras and lights; an animated
+//!   file keeps instances that are singular at rest. Unplayable channels are
+//!   dropped with a warning (see `animation`).
 //!
 //! Refused with a [`LoadError`] (naming the file and the problem): bad GLB
 //! headers or chunk lengths, invalid JSON or glTF, glTF 1.x, unsupported
@@ -47,11 +52,13 @@
 //! One submodule per step, in the order the import runs: `container` (GLB
 //! chunks or plain JSON), `document` (JSON → validated document), `uri` and
 //! `buffers` (buffer bytes under the URI policy), `accessor` (checked
-//! accessor reads), `nodes` (hierarchy, instances, cameras, lights), `mesh`
+//! accessor reads), `animation` (channels and their keys), `nodes`
+//! (hierarchy, instances, cameras, lights), `mesh`
 //! (primitives → merged meshes), `material` and `texture` (materials and the
 //! images they use).
 
 mod accessor;
+mod animation;
 mod buffers;
 mod container;
 mod document;
@@ -70,6 +77,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use super::animation::{Keyframed, Motion, NodeTree};
 use super::material::Material;
 use super::{Instance, Mesh, Scene};
 use crate::panic::panic_message;
@@ -201,8 +209,9 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
     ctx.load_buffers(&container)?;
     ctx.check_views()?;
 
+    let animations = ctx.read_animations(&mut warnings)?;
     report(opts, "walking the node hierarchy");
-    let placed = ctx.walk_scene(&mut warnings)?;
+    let placed = ctx.walk_scene(!animations.is_empty(), &mut warnings)?;
 
     // Meshes, in order of first use.
     let mut used_meshes = FirstUse::default();
@@ -256,11 +265,25 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
         ));
     }
     let mut instances = Vec::with_capacity(placed.meshes.len());
+    let mut instance_visits = Vec::with_capacity(placed.meshes.len());
     for p in placed.meshes {
         if let Some(mesh) = meshes[used_meshes.slot(p.mesh)] {
             instances.push(Instance { mesh, transform: p.world, name: p.name });
+            instance_visits.push((p.visit, p.extra));
         }
     }
+    let motion = (!animations.is_empty()).then(|| {
+        Motion::Keyframed(Arc::new(Keyframed {
+            tree: NodeTree {
+                rest: doc.nodes().map(|n| nodes::local_transform(&n)).collect(),
+                visits: placed.visits,
+                instances: instance_visits,
+                cameras: placed.camera_visits,
+                lights: placed.light_visits.iter().zip(&placed.lights).map(|(&v, l)| (v, l.name.clone())).collect(),
+            },
+            animations,
+        }))
+    });
 
     if instances.is_empty() {
         warnings.push("the scene has no triangles to render".into());
@@ -295,6 +318,7 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
         cameras: placed.cameras,
         lights_from_file: false,
         warnings,
+        motion,
     };
     report(opts, "building mip-maps");
     scene.build_mips();

@@ -11,7 +11,8 @@ use glam::{Affine3A, Mat4, Quat, Vec3};
 use gltf::json;
 
 use super::{summarize, Ctx, MAX_INSTANCES, MAX_NODE_VISITS, R};
-use crate::scene::{Camera, Light, LightKind};
+use crate::scene::animation::{Local, Trs, Visit};
+use crate::scene::{Camera, Instance, Light, LightKind};
 
 /// Refuses cycles anywhere in the node graph.
 pub(super) fn check_node_graph(doc: &gltf::Document) -> R<()> {
@@ -61,14 +62,21 @@ pub(super) struct PlacedMesh {
     pub(super) mesh: usize,
     pub(super) world: Affine3A,
     pub(super) name: String,
+    /// The visit that placed it and the `EXT_mesh_gpu_instancing` transform under its node.
+    pub(super) visit: u32,
+    pub(super) extra: Option<Affine3A>,
 }
 
-/// What the walk placed in world space.
+/// What the walk placed in world space, and the walk itself (for animations).
 #[derive(Default)]
 pub(super) struct Placed {
     pub(super) meshes: Vec<PlacedMesh>,
     pub(super) cameras: Vec<Camera>,
     pub(super) lights: Vec<Light>,
+    pub(super) visits: Vec<Visit>,
+    /// The visit of each camera and light.
+    pub(super) camera_visits: Vec<u32>,
+    pub(super) light_visits: Vec<u32>,
 }
 
 /// The node's name, else "node N".
@@ -76,32 +84,26 @@ fn node_label(node: &gltf::Node) -> String {
     node.name().map_or_else(|| format!("node {}", node.index()), str::to_string)
 }
 
-/// The node's matrix, or its T * R * S.
-fn local_transform(node: &gltf::Node) -> Affine3A {
+/// The node's matrix, or its translation, rotation and scale.
+pub(super) fn local_transform(node: &gltf::Node) -> Local {
     match node.transform() {
-        gltf::scene::Transform::Matrix { matrix } => Affine3A::from_mat4(Mat4::from_cols_array_2d(&matrix)),
-        gltf::scene::Transform::Decomposed { translation, rotation, scale } => {
-            trs(Vec3::from(translation), Quat::from_array(rotation), Vec3::from(scale))
+        gltf::scene::Transform::Matrix { matrix } => {
+            Local::Matrix(Affine3A::from_mat4(Mat4::from_cols_array_2d(&matrix)))
         }
+        gltf::scene::Transform::Decomposed { translation, rotation, scale } => Local::Trs(Trs {
+            translation: Vec3::from(translation),
+            rotation: Quat::from_array(rotation),
+            scale: Vec3::from(scale),
+        }),
     }
-}
-
-/// T * R * S with the quaternion normalised (a zero quaternion stays invalid).
-fn trs(t: Vec3, r: Quat, s: Vec3) -> Affine3A {
-    let len = r.length();
-    let r = if len > 0.0 { r / len } else { Quat::from_xyzw(f32::NAN, f32::NAN, f32::NAN, f32::NAN) };
-    Affine3A::from_scale_rotation_translation(s, r, t)
-}
-
-/// Whether a world transform can place anything (non-singular and finite).
-fn invertible(m: &Affine3A) -> bool {
-    let d = m.matrix3.determinant();
-    d != 0.0 && d.is_finite() && m.translation.is_finite()
 }
 
 impl Ctx<'_> {
     /// Walks the chosen scene: instances, cameras and lights in world space.
-    pub(super) fn walk_scene(&self, warnings: &mut Vec<String>) -> R<Placed> {
+    /// `keep_singular`: an animated file keeps instances whose transform is
+    /// singular at rest (an animation may scale them up from zero; the BVH
+    /// leaves them out while they are singular).
+    pub(super) fn walk_scene(&self, keep_singular: bool, warnings: &mut Vec<String>) -> R<Placed> {
         let doc = self.doc;
         let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
             Some(scene) => scene.nodes().collect(),
@@ -122,46 +124,54 @@ impl Ctx<'_> {
         let mut placed = Placed::default();
         let mut singular: Vec<String> = Vec::new();
         let mut visits = 0usize;
-        let mut stack: Vec<(gltf::Node, Affine3A)> = roots.into_iter().rev().map(|n| (n, Affine3A::IDENTITY)).collect();
-        while let Some((node, parent)) = stack.pop() {
+        // (node, parent's world transform, parent's visit)
+        let mut stack: Vec<(gltf::Node, Affine3A, Option<u32>)> =
+            roots.into_iter().rev().map(|n| (n, Affine3A::IDENTITY, None)).collect();
+        while let Some((node, parent, parent_visit)) = stack.pop() {
             visits += 1;
             if visits > MAX_NODE_VISITS {
                 return Err(format!(
                     "the node hierarchy needs more than {MAX_NODE_VISITS} node visits (nodes shared by several parents?)"
                 ));
             }
-            let world = parent * local_transform(&node);
+            let visit = placed.visits.len() as u32;
+            placed.visits.push(Visit { node: node.index() as u32, parent: parent_visit });
+            let world = parent * local_transform(&node).affine();
             let label = node_label(&node);
             if let Some(mesh) = node.mesh() {
                 let mut transforms = Vec::new();
                 match node.extension_value("EXT_mesh_gpu_instancing") {
                     Some(ext) => {
                         for (i, t) in self.gpu_instances(&label, ext)?.into_iter().enumerate() {
-                            transforms.push((world * t, format!("{label} [{i}]")));
+                            transforms.push((world * t, Some(t), format!("{label} [{i}]")));
                         }
                     }
-                    None => transforms.push((world, label.clone())),
+                    None => transforms.push((world, None, label.clone())),
                 }
-                for (world, name) in transforms {
-                    if !invertible(&world) {
+                for (world, extra, name) in transforms {
+                    if !keep_singular && !Instance::places_anything(&world) {
                         singular.push(name);
                         continue;
                     }
                     if placed.meshes.len() >= MAX_INSTANCES {
                         return Err(format!("more than {MAX_INSTANCES} instances"));
                     }
-                    placed.meshes.push(PlacedMesh { mesh: mesh.index(), world, name });
+                    placed.meshes.push(PlacedMesh { mesh: mesh.index(), world, name, visit, extra });
                 }
             }
             if let Some(cam) = node.camera() {
-                self.place_camera(&cam, &node, &world, &mut placed.cameras, warnings);
+                if self.place_camera(&cam, &node, &world, &mut placed.cameras, warnings) {
+                    placed.camera_visits.push(visit);
+                }
             }
             if let Some(light) = node.light() {
-                place_light(&light, &label, &world, &mut placed.lights, warnings);
+                if place_light(&light, &label, &world, &mut placed.lights, warnings) {
+                    placed.light_visits.push(visit);
+                }
             }
             let children: Vec<gltf::Node> = node.children().collect();
             for c in children.into_iter().rev() {
-                stack.push((c, world));
+                stack.push((c, world, Some(visit)));
             }
         }
         if !singular.is_empty() {
@@ -211,15 +221,15 @@ impl Ctx<'_> {
         }
         Ok((0..n)
             .map(|i| {
-                let tr = t.as_ref().map_or(Vec3::ZERO, |t| Vec3::from(t[i]));
-                let ro = r.as_ref().map_or(Quat::IDENTITY, |r| Quat::from_array(r[i]));
-                let sc = s.as_ref().map_or(Vec3::ONE, |s| Vec3::from(s[i]));
-                trs(tr, ro, sc)
+                let translation = t.as_ref().map_or(Vec3::ZERO, |t| Vec3::from(t[i]));
+                let rotation = r.as_ref().map_or(Quat::IDENTITY, |r| Quat::from_array(r[i]));
+                let scale = s.as_ref().map_or(Vec3::ONE, |s| Vec3::from(s[i]));
+                Trs { translation, rotation, scale }.affine()
             })
             .collect())
     }
 
-    /// A perspective camera at its node; others are skipped with a warning.
+    /// A perspective camera at its node (true); others are skipped with a warning.
     fn place_camera(
         &self,
         cam: &gltf::Camera,
@@ -227,7 +237,7 @@ impl Ctx<'_> {
         world: &Affine3A,
         cameras: &mut Vec<Camera>,
         warnings: &mut Vec<String>,
-    ) {
+    ) -> bool {
         let name = cam.name().or(node.name()).map_or_else(|| format!("camera {}", cameras.len()), str::to_string);
         let json = &self.doc.as_json().cameras[cam.index()];
         use json::camera::Type;
@@ -236,34 +246,39 @@ impl Ctx<'_> {
                 let yfov = p.yfov;
                 if !(yfov.is_finite() && yfov > 0.0 && yfov < std::f32::consts::PI) {
                     warnings.push(format!("camera '{name}': invalid yfov {yfov}; skipped"));
-                    return;
+                    return false;
                 }
                 let c = Camera::from_node(&name, world, yfov);
                 if !(c.position.is_finite() && c.forward.is_finite() && c.up.is_finite()) {
                     warnings.push(format!("camera '{name}': its node transform is not finite; skipped"));
-                    return;
+                    return false;
                 }
                 cameras.push(c);
+                true
             }
             (json::validation::Checked::Valid(Type::Orthographic), _) => {
                 warnings
                     .push(format!("camera '{name}' is orthographic; skipped (only perspective cameras are supported)"));
+                false
             }
-            _ => warnings.push(format!("camera '{name}' has no usable projection; skipped")),
+            _ => {
+                warnings.push(format!("camera '{name}' has no usable projection; skipped"));
+                false
+            }
         }
     }
 }
 
 /// A `KHR_lights_punctual` light at its node (spot cones clamped to the
-/// spec's ranges); a light without a usable position, direction or intensity
-/// is skipped with a warning.
+/// spec's ranges; true); a light without a usable position, direction or
+/// intensity is skipped with a warning.
 fn place_light(
     light: &gltf::khr_lights_punctual::Light,
     label: &str,
     world: &Affine3A,
     lights: &mut Vec<Light>,
     warnings: &mut Vec<String>,
-) {
+) -> bool {
     use gltf::khr_lights_punctual::Kind;
     let name = light.name().map_or_else(|| label.to_string(), str::to_string);
     let position = Vec3::from(world.translation);
@@ -281,18 +296,19 @@ fn place_light(
         (None, LightKind::Point) => Vec3::NEG_Z,
         (None, _) => {
             warnings.push(format!("light '{name}': its node transform has no direction; skipped"));
-            return;
+            return false;
         }
     };
     if !position.is_finite() {
         warnings.push(format!("light '{name}': its node position is not finite; skipped"));
-        return;
+        return false;
     }
     let intensity = Vec3::from(light.color()) * light.intensity();
     if !intensity.is_finite() || intensity.min_element() < 0.0 {
         warnings.push(format!("light '{name}': invalid color or intensity; skipped"));
-        return;
+        return false;
     }
     let range = light.range().filter(|r| r.is_finite() && *r > 0.0);
     lights.push(Light { name, kind, intensity, position, direction, range });
+    true
 }
