@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use winit::keyboard::KeyCode;
 
-use crate::accel::{BuildSettings, Builder};
+use crate::accel::{BuildSettings, Builder, TlasBuilder};
 use crate::render::RenderSettings;
 
 /// The defaults, compiled into the binary.
@@ -38,13 +38,19 @@ pub struct Config {
 #[serde(deny_unknown_fields)]
 pub struct BvhConfig {
     pub builder: Builder,
+    pub tlas_builder: TlasBuilder,
     /// SBVH spatial-split threshold (`BuildSettings::split_alpha`), 0..=1.
     pub split_alpha: f32,
 }
 
 impl BvhConfig {
     pub fn settings(&self) -> BuildSettings {
-        BuildSettings { builder: self.builder, split_alpha: self.split_alpha, ..BuildSettings::default() }
+        BuildSettings {
+            builder: self.builder,
+            tlas_builder: self.tlas_builder,
+            split_alpha: self.split_alpha,
+            ..BuildSettings::default()
+        }
     }
 }
 
@@ -357,6 +363,7 @@ pub struct CliOverrides {
     pub width: Option<u32>,
     pub height: Option<u32>,
     pub builder: Option<Builder>,
+    pub tlas_builder: Option<TlasBuilder>,
 }
 
 /// Why a configuration could not be loaded. Messages name the file and the key.
@@ -422,6 +429,9 @@ impl Config {
         }
         if let Some(b) = cli.builder {
             self.bvh.builder = b;
+        }
+        if let Some(b) = cli.tlas_builder {
+            self.bvh.tlas_builder = b;
         }
     }
 
@@ -561,6 +571,10 @@ mod tests {
         let e = user("[bvh]\nbuilder = \"kd\"\n").unwrap_err().to_string();
         assert!(e.contains("bvh.builder") && e.contains("sbvh"), "{e}");
         assert_eq!(user("[bvh]\nbuilder = \"sbvh\"\n").unwrap().bvh.builder, Builder::Sbvh);
+        let e = user("[bvh]\ntlas_builder = \"sah\"\n").unwrap_err().to_string();
+        assert!(e.contains("bvh.tlas_builder") && e.contains("cluster"), "{e}");
+        let c = user("[bvh]\ntlas_builder = \"cluster\"\n").unwrap();
+        assert_eq!(c.bvh.settings().tlas_builder, TlasBuilder::Cluster);
     }
 
     #[test]
@@ -573,10 +587,16 @@ mod tests {
         assert_eq!(c.view.exposure, 2.0);
         assert_eq!(c.render.max_depth, 3);
         // The command line overrides the file.
-        c.apply(&CliOverrides { width: Some(640), height: None, builder: Some(Builder::Sbvh) });
+        c.apply(&CliOverrides {
+            width: Some(640),
+            height: None,
+            builder: Some(Builder::Sbvh),
+            tlas_builder: Some(TlasBuilder::Cluster),
+        });
         assert_eq!(c.window.width, 640);
         assert_eq!(c.window.height, 720);
         assert_eq!(c.bvh.builder, Builder::Sbvh);
+        assert_eq!(c.bvh.tlas_builder, TlasBuilder::Cluster);
     }
 
     #[test]

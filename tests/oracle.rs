@@ -14,8 +14,11 @@
 //! splits), reported statistics (SAH cost, depth, leaves) equal to
 //! recomputed ones, depth <= MAX_DEPTH, and the same tree on 1 and 2 threads.
 //!
-//! Every case runs with both BLAS builders (binned and SBVH): the trees
-//! differ, the answers must not.
+//! Every case runs with both BLAS builders (binned and SBVH), and the
+//! instanced ones also with the other TLAS builder (binned top-down or
+//! clustering): the trees differ, the answers must not. Refitted BLASes
+//! (a twisted mesh, instanced) must answer as the brute force over the
+//! moved triangles does.
 //!
 //! Needs the shared scenes (`RAYPACK_SCENES`, else `../shared/scenes`) for
 //! every case but the default scene: a missing scene fails the test unless
@@ -27,7 +30,9 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use common::*;
-use raypack::accel::{BuildSettings, Builder, Hit, Ray};
+use glam::{Affine3A, DVec3, Vec3};
+use raypack::accel::{BuildSettings, Builder, Hit, Ray, TlasBuilder, TlasUpdate};
+use raypack::bench::refit::twist;
 use raypack::render::tiles::record_rays;
 use raypack::render::{Mode, Modes, RayKind, RenderSettings, World};
 use raypack::scene::procedural::default_scene;
@@ -55,14 +60,44 @@ const CASES: [Case; 6] = [
     },
 ];
 
-static WORLDS: [[OnceLock<Option<World>>; 6]; 2] = [const { [const { OnceLock::new() }; 6] }; 2];
-
-fn settings(builder: Builder) -> BuildSettings {
-    BuildSettings::default().with_builder(builder)
+/// What a case's world is built with: each BLAS builder with the default
+/// TLAS builder, and the binned BLAS with the other TLAS builder.
+#[derive(Clone, Copy)]
+enum Trees {
+    Blas(Builder),
+    OtherTlas,
 }
 
-fn world_of(i: usize, builder: Builder) -> Option<&'static World> {
-    WORLDS[builder as usize][i]
+impl Trees {
+    fn settings(self) -> BuildSettings {
+        match self {
+            Trees::Blas(b) => BuildSettings::default().with_builder(b),
+            Trees::OtherTlas => {
+                let other = TlasBuilder::ALL.into_iter().find(|&t| t != TlasBuilder::default()).unwrap();
+                BuildSettings::default().with_tlas_builder(other)
+            }
+        }
+    }
+
+    fn index(self) -> usize {
+        match self {
+            Trees::Blas(b) => b as usize,
+            Trees::OtherTlas => 2,
+        }
+    }
+}
+
+impl std::fmt::Display for Trees {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = self.settings();
+        write!(f, "{}, TLAS {}", s.builder, s.tlas_builder)
+    }
+}
+
+static WORLDS: [[OnceLock<Option<World>>; 6]; 3] = [const { [const { OnceLock::new() }; 6] }; 3];
+
+fn world_of(i: usize, trees: Trees) -> Option<&'static World> {
+    WORLDS[trees.index()][i]
         .get_or_init(|| {
             let c = &CASES[i];
             let t = Instant::now();
@@ -70,8 +105,8 @@ fn world_of(i: usize, builder: Builder) -> Option<&'static World> {
                 None => default_scene(),
                 Some(p) => load_shared(p)?,
             };
-            let w = World::new(scene, &settings(builder));
-            println!("{} ({builder}): loaded and built in {:.2?}", c.name, t.elapsed());
+            let w = World::new(scene, &trees.settings());
+            println!("{} ({trees}): loaded and built in {:.2?}", c.name, t.elapsed());
             Some(w)
         })
         .as_ref()
@@ -185,13 +220,19 @@ fn check_rays(label: &str, world: &World, oracle: &Oracle, rays: &[Ray], tally: 
     tally.occlusion_queries += occ_rays.len();
 }
 
-fn oracle_case(i: usize, builder: Builder) {
-    let name = format!("{} ({builder})", CASES[i].name);
-    let Some(world) = world_of(i, builder) else { return };
+fn oracle_case(i: usize, trees: Trees) {
+    let name = format!("{} ({trees})", CASES[i].name);
+    let Some(world) = world_of(i, trees) else { return };
+    oracle_world(&name, world, 0x0AC1E + i as u64, TEST_BUDGET);
+}
+
+/// Camera and random rays through every mode against the brute force,
+/// about `budget` brute-force triangle tests.
+fn oracle_world(name: &str, world: &World, seed: u64, budget: f64) {
     let start = Instant::now();
     let oracle = Oracle::new(world);
     let tris = oracle.triangle_count().max(1);
-    let n_total = ((TEST_BUDGET / tris as f64) as usize).clamp(1_000, MAX_RAYS);
+    let n_total = ((budget / tris as f64) as usize).clamp(1_000, MAX_RAYS);
     let mut tally = Tally::default();
 
     // Camera rays, as the renderer traces them (a share of the budget).
@@ -209,7 +250,7 @@ fn oracle_case(i: usize, builder: Builder) {
     }
     let camera_rays = tally.rays;
     let n_random = n_total.saturating_sub(camera_rays).max(n_total / 2);
-    let rays = random_rays(world, &oracle, n_random, 0x0AC1E + i as u64);
+    let rays = random_rays(world, &oracle, n_random, seed);
     check_rays(&format!("{name} random"), world, &oracle, &rays, &mut tally);
 
     report(&format!(
@@ -239,12 +280,13 @@ fn oracle_case(i: usize, builder: Builder) {
     assert!(tally.hits > tally.rays / 10, "{name}: too few hits ({}) for a meaningful oracle", tally.hits);
 }
 
-fn invariants_case(i: usize, builder: Builder) {
-    let name = format!("{} ({builder})", CASES[i].name);
+fn invariants_case(i: usize, trees: Trees) {
+    let name = format!("{} ({trees})", CASES[i].name);
     let name = name.as_str();
-    let Some(world) = world_of(i, builder) else { return };
+    let Some(world) = world_of(i, trees) else { return };
     let start = Instant::now();
-    let settings = settings(builder);
+    let settings = trees.settings();
+    let builder = settings.builder;
     let (nodes, depth) = check_accel(name, world, &settings);
     // The SBVH of a million triangles takes tens of seconds per build on
     // this machine: its determinism is checked on the smaller scenes (and
@@ -269,19 +311,19 @@ macro_rules! cases {
     ($($case:literal: $oracle:ident $invariants:ident $oracle_sbvh:ident $invariants_sbvh:ident;)*) => {$(
         #[test]
         fn $oracle() {
-            oracle_case($case, Builder::Binned);
+            oracle_case($case, Trees::Blas(Builder::Binned));
         }
         #[test]
         fn $invariants() {
-            invariants_case($case, Builder::Binned);
+            invariants_case($case, Trees::Blas(Builder::Binned));
         }
         #[test]
         fn $oracle_sbvh() {
-            oracle_case($case, Builder::Sbvh);
+            oracle_case($case, Trees::Blas(Builder::Sbvh));
         }
         #[test]
         fn $invariants_sbvh() {
-            invariants_case($case, Builder::Sbvh);
+            invariants_case($case, Trees::Blas(Builder::Sbvh));
         }
     )*};
 }
@@ -295,4 +337,72 @@ cases! {
     4: oracle_negative_scale invariants_negative_scale oracle_negative_scale_sbvh invariants_negative_scale_sbvh;
     5: oracle_metal_rough_spheres invariants_metal_rough_spheres oracle_metal_rough_spheres_sbvh
         invariants_metal_rough_spheres_sbvh;
+}
+
+/// The instanced cases (170 and 125 instances: the TLAS matters) with the TLAS
+/// builder that is not the default.
+macro_rules! other_tlas_cases {
+    ($($case:literal: $oracle:ident $invariants:ident;)*) => {$(
+        #[test]
+        fn $oracle() {
+            oracle_case($case, Trees::OtherTlas);
+        }
+        #[test]
+        fn $invariants() {
+            invariants_case($case, Trees::OtherTlas);
+        }
+    )*};
+}
+
+other_tlas_cases! {
+    1: oracle_sponza_other_tlas invariants_sponza_other_tlas;
+    3: oracle_simple_instancing_other_tlas invariants_simple_instancing_other_tlas;
+}
+
+/// A closed box of grid faces, tall along y, placed 24 times with random
+/// rotations, scales and positions (some overlapping).
+fn twisted_scene(seed: u64) -> raypack::scene::Scene {
+    let mesh = closed_box(DVec3::new(0.3, 1.0, -0.2), DVec3::new(0.5, 2.0, 0.4), 12);
+    let mut rng = Rng::new(seed);
+    let placements: Vec<(u32, Affine3A)> = (0..24)
+        .map(|_| {
+            let t = Affine3A::from_scale_rotation_translation(
+                Vec3::splat(rng.range(0.5, 2.0)),
+                rng.rotation(),
+                Vec3::new(rng.range(-8.0, 8.0), rng.range(-2.0, 2.0), rng.range(-8.0, 8.0)),
+            );
+            (0, t)
+        })
+        .collect();
+    scene_of(vec![mesh], &placements)
+}
+
+/// A refitted BLAS answers as the brute force over the moved triangles, in
+/// every mode, with both BLAS builders; its invariants hold.
+fn refit_case(builder: Builder) {
+    let settings = BuildSettings::default().with_builder(builder);
+    let mut world = World::new(twisted_scene(0x7715), &settings);
+    let (positions, bounds) = (world.scene.meshes[0].positions.clone(), world.scene.meshes[0].bounds());
+    let mut updates = Vec::new();
+    for turns in [0.1, 0.6] {
+        let moved = twist(&positions, &bounds, turns);
+        updates.push(world.accel.refit_mesh(0, &moved).unwrap());
+        world.scene.meshes[0].positions = moved;
+        let name = format!("twisted {turns} turns, refitted ({builder})");
+        check_accel(&name, &world, &settings);
+        oracle_world(&name, &world, 0x7E1 + (turns * 10.0) as u64, TEST_BUDGET / 4.0);
+    }
+    assert!(world.accel.blases[0].sah_degradation() > 1.0);
+    // A tenth of a turn barely grows the instances' boxes: the TLAS is refitted.
+    assert_eq!(updates[0], TlasUpdate::Refitted);
+}
+
+#[test]
+fn oracle_refitted_blas() {
+    refit_case(Builder::Binned);
+}
+
+#[test]
+fn oracle_refitted_blas_sbvh() {
+    refit_case(Builder::Sbvh);
 }

@@ -40,6 +40,13 @@ pub struct Blas {
     /// `u32::MAX` for opaque), only for meshes with alpha-tested materials.
     pub alpha_index: Vec<u32>,
     pub alpha_tris: Vec<AlphaTri>,
+    /// Mesh vertex indices of each leaf-order triangle, for `refit`.
+    pub vertex_ids: Vec<[u32; 3]>,
+    /// Vertices of the mesh built over (what `refit` expects).
+    pub vertex_count: usize,
+    /// Mesh triangles left out as degenerate, with their vertex indices: a
+    /// refit that makes one of them hittable must be a rebuild.
+    pub left_out: Vec<(u32, [u32; 3])>,
     pub stats: BvhStats,
 }
 
@@ -48,12 +55,11 @@ impl Blas {
     /// settings' builder.
     pub fn build(mesh: &Mesh, materials: &[Material], settings: &BuildSettings) -> Blas {
         let start = Instant::now();
-        let ids: Vec<u32> = (0..mesh.triangles.len() as u32)
-            .filter(|&i| {
-                let [a, b, c] = mesh.triangle(i as usize);
-                !is_degenerate(a, b, c)
-            })
-            .collect();
+        let (ids, left_out): (Vec<u32>, Vec<u32>) = (0..mesh.triangles.len() as u32).partition(|&i| {
+            let [a, b, c] = mesh.triangle(i as usize);
+            !is_degenerate(a, b, c)
+        });
+        let left_out = left_out.into_iter().map(|i| (i, mesh.triangles[i as usize])).collect();
         let tris: Vec<[Vec3; 3]> = ids.iter().map(|&i| mesh.triangle(i as usize)).collect();
         let built = match settings.builder {
             Builder::Binned => {
@@ -65,20 +71,36 @@ impl Blas {
         };
         let primitive_ids: Vec<u32> = built.order.iter().map(|&o| ids[o as usize]).collect();
         let triangles: Vec<[Vec3; 3]> = built.order.iter().map(|&o| tris[o as usize]).collect();
+        let vertex_ids = primitive_ids.iter().map(|&p| mesh.triangles[p as usize]).collect();
         let soa = TriangleSoa::new(&triangles);
         let (alpha_index, alpha_tris) = alpha_data(mesh, materials, &primitive_ids);
         let (depth, leaves) = shape(&built.nodes);
         let wide = Bvh8::collapse(&built.nodes);
+        let sah = sah_cost(&built.nodes, settings.costs);
         let stats = BvhStats {
             nodes: built.nodes.len(),
             leaves,
             depth,
             primitives: ids.len(),
             references: built.order.len(),
-            sah_cost: sah_cost(&built.nodes, settings.costs),
+            sah_cost: sah,
+            sah_cost_at_build: sah,
+            costs: settings.costs,
             build_time: start.elapsed(),
         };
-        Blas { nodes: built.nodes, wide, triangles, soa, primitive_ids, alpha_index, alpha_tris, stats }
+        Blas {
+            nodes: built.nodes,
+            wide,
+            triangles,
+            soa,
+            primitive_ids,
+            alpha_index,
+            alpha_tris,
+            vertex_ids,
+            vertex_count: mesh.positions.len(),
+            left_out,
+            stats,
+        }
     }
 
     /// Checks the tree (`bvh::validate` over the stored triangles' boxes; an
@@ -88,8 +110,12 @@ impl Blas {
     /// (the same coordinates, bit for bit) and the reported statistics.
     pub fn validate(&self, settings: &BuildSettings) -> Result<(), String> {
         let n = self.triangles.len();
-        if self.primitive_ids.len() != n {
-            return Err(format!("{n} triangles but {} primitive ids", self.primitive_ids.len()));
+        if self.primitive_ids.len() != n || self.vertex_ids.len() != n {
+            return Err(format!(
+                "{n} triangles but {} primitive ids and {} vertex index triples",
+                self.primitive_ids.len(),
+                self.vertex_ids.len()
+            ));
         }
         for (k, c) in self.soa.coords.iter().enumerate() {
             let (vertex, axis) = (k / 3, k % 3);
@@ -109,7 +135,7 @@ impl Blas {
             }
         })?;
         self.covers_its_triangles()?;
-        self.wide.validate(n).map_err(|e| format!("wide tree: {e}"))?;
+        self.wide.validate(n).and_then(|()| self.wide.matches(&self.nodes)).map_err(|e| format!("wide tree: {e}"))?;
         if self.stats.references != n {
             return Err(format!("stats say {} references, the leaves hold {n}", self.stats.references));
         }
@@ -175,6 +201,8 @@ impl Blas {
             + self.primitive_ids.len() * 4
             + self.alpha_index.len() * 4
             + self.alpha_tris.len() * std::mem::size_of::<AlphaTri>()
+            + self.vertex_ids.len() * 12
+            + self.left_out.len() * 16
     }
 }
 

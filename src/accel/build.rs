@@ -1,7 +1,8 @@
 //! Top-down binned SAH builder (Wald 2007, "On fast Construction of
 //! SAH-based Bounding Volume Hierarchies"), used for both BLAS (over
 //! triangles) and TLAS (over instances); the builder settings, including
-//! the choice of the spatial-split builder for BLASes (`sbvh`).
+//! the choice of the spatial-split builder for BLASes (`sbvh`) and of the
+//! clustering builder for the TLAS (`cluster`).
 //!
 //! Primitives are binned by centroid along each axis; the split with the
 //! lowest SAH cost wins; a node becomes a leaf when no split is cheaper than
@@ -47,11 +48,41 @@ impl std::fmt::Display for Builder {
     }
 }
 
+/// Which builder makes the TLAS.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum TlasBuilder {
+    /// Top-down binned SAH over instance centroids (this module).
+    #[default]
+    Binned,
+    /// Bottom-up agglomerative clustering (`cluster`, PLOC).
+    Cluster,
+}
+
+impl TlasBuilder {
+    pub const ALL: [TlasBuilder; 2] = [TlasBuilder::Binned, TlasBuilder::Cluster];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            TlasBuilder::Binned => "binned",
+            TlasBuilder::Cluster => "cluster",
+        }
+    }
+}
+
+impl std::fmt::Display for TlasBuilder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Builder parameters; presets as named constructors.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BuildSettings {
-    /// The BLAS builder (the TLAS is always built over whole instances).
+    /// The BLAS builder.
     pub builder: Builder,
+    /// The TLAS builder (over whole instances, one per leaf).
+    pub tlas_builder: TlasBuilder,
     /// SBVH: spatial splits are tried only where the two children of the
     /// best object split overlap by more than this fraction of the root's
     /// surface area (Stich et al. 2009's alpha; 0 tries them everywhere,
@@ -69,6 +100,7 @@ impl Default for BuildSettings {
     fn default() -> Self {
         BuildSettings {
             builder: Builder::default(),
+            tlas_builder: TlasBuilder::default(),
             split_alpha: DEFAULT_SPLIT_ALPHA,
             bins: 16,
             max_leaf_size: 16,
@@ -91,6 +123,11 @@ impl BuildSettings {
     /// The same settings with another BLAS builder.
     pub fn with_builder(self, builder: Builder) -> Self {
         BuildSettings { builder, ..self }
+    }
+
+    /// The same settings with another TLAS builder.
+    pub fn with_tlas_builder(self, tlas_builder: TlasBuilder) -> Self {
+        BuildSettings { tlas_builder, ..self }
     }
 
     /// The leaf size the builder honours (`max_leaf_size` clamped to what a

@@ -5,6 +5,7 @@ use std::time::Duration;
 use super::build::MAX_DEPTH;
 use crate::geom::Aabb;
 use glam::Vec3;
+use rayon::prelude::*;
 
 /// A 32-byte BVH node (two per cache line). An interior node (`count == 0`)
 /// has its children at `left_first` and `left_first + 1`; a leaf holds
@@ -21,6 +22,12 @@ pub struct Node {
 const _: () = assert!(std::mem::size_of::<Node>() == 32);
 
 impl Node {
+    /// A node with box `b`: a leaf of `count` primitives from `left_first`,
+    /// or (count 0) an interior node with children at `left_first`.
+    pub fn new(b: &Aabb, left_first: u32, count: u32) -> Node {
+        Node { min: b.min.into(), left_first, max: b.max.into(), count }
+    }
+
     #[inline]
     pub fn is_leaf(&self) -> bool {
         self.count != 0
@@ -51,6 +58,11 @@ pub struct BvhStats {
     pub references: usize,
     /// SAH cost, with node areas relative to the root's (see `sah_cost`).
     pub sah_cost: f32,
+    /// `sah_cost` when the tree was built: a refit changes `sah_cost` (the
+    /// boxes), not this, so their ratio measures how far the tree degraded.
+    pub sah_cost_at_build: f32,
+    /// The constants both costs were computed with.
+    pub costs: SahCosts,
     pub build_time: Duration,
 }
 
@@ -88,6 +100,26 @@ pub fn sah_cost(nodes: &[Node], costs: SahCosts) -> f32 {
     (sum / root_area as f64) as f32
 }
 
+/// Recomputes every box bottom-up for the same topology (a refit): a
+/// leaf's box from `leaf_bounds(first, count)`, an interior node's from its
+/// children. The builders put children after their parent (`validate`
+/// checks it), so one sweep from the last node to the root sees every
+/// child before its parent.
+pub fn refit(nodes: &mut [Node], leaf_bounds: impl Fn(usize, usize) -> Aabb + Sync) {
+    // Leaves (the bulk of the work) in parallel, then the interior sweep.
+    nodes.par_iter_mut().with_min_len(1024).filter(|n| n.is_leaf()).for_each(|n| {
+        n.set_bounds(&leaf_bounds(n.left_first as usize, n.count as usize));
+    });
+    for i in (0..nodes.len()).rev() {
+        let n = nodes[i];
+        if !n.is_leaf() {
+            let l = n.left_first as usize;
+            let b = nodes[l].bounds().union(&nodes[l + 1].bounds());
+            nodes[i].set_bounds(&b);
+        }
+    }
+}
+
 /// Nodes reachable from the root (all of them, in a well-formed tree).
 pub fn reachable(nodes: &[Node]) -> impl Iterator<Item = &Node> {
     let mut stack = if nodes.is_empty() { vec![] } else { vec![0u32] };
@@ -107,7 +139,8 @@ pub fn reachable(nodes: &[Node]) -> impl Iterator<Item = &Node> {
 /// every node is reached from the root exactly once (no orphan, no shared
 /// child), no box is empty, a node's box contains its children's boxes and
 /// a leaf's box its primitives' boxes, every primitive is in exactly one
-/// leaf of at most `max_leaf`, and the depth fits the traversal stacks
+/// leaf of at most `max_leaf`, children come after their parent (what
+/// `refit` relies on), and the depth fits the traversal stacks
 /// (`build::MAX_DEPTH`). `Bvh8::validate` checks the collapsed tree.
 pub fn validate(
     nodes: &[Node],
@@ -153,6 +186,9 @@ pub fn validate(
             if l == 0 || l + 1 >= nodes.len() {
                 return Err(format!("node {i} children {l},{} out of {} nodes", l + 1, nodes.len()));
             }
+            if l <= i {
+                return Err(format!("node {i} has its children at {l},{} before it", l + 1));
+            }
             for c in [l, l + 1] {
                 let cb = nodes[c].bounds();
                 if !b.contains(&cb) {
@@ -175,6 +211,9 @@ pub fn validate(
 /// depth and leaves as `shape` counts them, the SAH cost bit for bit).
 pub fn validate_stats(nodes: &[Node], stats: &BvhStats, costs: SahCosts) -> Result<(), String> {
     let (depth, leaves) = shape(nodes);
+    if stats.costs != costs {
+        return Err(format!("stats were computed with {:?}, not {costs:?}", stats.costs));
+    }
     let sah = sah_cost(nodes, costs);
     if (stats.nodes, stats.depth, stats.leaves) != (nodes.len(), depth, leaves) {
         return Err(format!(

@@ -5,8 +5,10 @@
 pub mod blas;
 pub mod build;
 pub mod bvh;
+pub mod cluster;
 pub mod dynamic;
 pub mod ray;
+pub mod refit;
 pub mod sbvh;
 pub mod tlas;
 pub mod traverse;
@@ -18,10 +20,11 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 
 pub use blas::Blas;
-pub use build::{BuildSettings, Builder};
+pub use build::{BuildSettings, Builder, TlasBuilder};
 pub use bvh::{BvhStats, Node};
 pub use dynamic::{InstanceUpdate, UpdateCounters};
 pub use ray::{Hit, Ray, RayCost};
+pub use refit::{RefitError, TlasUpdate};
 pub use tlas::{AccelInstance, Tlas};
 
 use crate::geom::Aabb;
@@ -105,22 +108,27 @@ impl Accel {
     /// traversal derives from it: the lone-identity-instance shortcut and
     /// the largest ray margin and depth scale.
     fn build_top_level(&mut self) {
-        let instances = &self.instances;
-        let ids: Vec<u32> = (0..instances.len() as u32)
-            .filter(|&i| {
-                let a = &instances[i as usize];
-                !self.blases[a.blas as usize].nodes.is_empty()
-                    && AccelInstance::is_invertible(&a.object_to_world)
-                    && !a.world_bounds.is_empty()
-            })
-            .collect();
-        self.tlas = Tlas::build(instances, &ids, &self.settings);
+        self.tlas = Tlas::build(&self.instances, &self.traced_instances(), &self.settings);
+        self.set_tlas_constants();
+    }
+
+    /// The instances a ray can hit, in index order: an invertible transform,
+    /// a mesh with a triangle, non-empty world bounds. The TLAS holds these.
+    pub fn traced_instances(&self) -> Vec<u32> {
+        traced(&self.blases, &self.instances)
+    }
+
+    /// Derives what traversal caches of the TLAS's instances: the lone
+    /// identity instance that skips the TLAS, the largest ray margin and
+    /// depth scale (see `cull_allowance`). Call after instances changed.
+    pub fn set_tlas_constants(&mut self) {
+        let ids = &self.tlas.instance_ids;
         self.lone_instance = match ids.as_slice() {
-            [only] if instances[*only as usize].identity => Some(*only),
+            [only] if self.instances[*only as usize].identity => Some(*only),
             _ => None,
         };
-        self.tlas_margin = ids.iter().map(|&i| instances[i as usize].ray_margin).fold(0.0, f32::max);
-        self.tlas_depth_scale = ids.iter().map(|&i| instances[i as usize].depth_scale).fold(0.0, f32::max);
+        self.tlas_margin = ids.iter().map(|&i| self.instances[i as usize].ray_margin).fold(0.0, f32::max);
+        self.tlas_depth_scale = ids.iter().map(|&i| self.instances[i as usize].depth_scale).fold(0.0, f32::max);
     }
 
     /// The culling allowances for `ray`, which every traversal mode applies
@@ -183,4 +191,15 @@ impl Accel {
     pub fn bounds(&self) -> Aabb {
         self.tlas.nodes.first().map_or(Aabb::EMPTY, Node::bounds)
     }
+}
+
+fn traced(blases: &[Blas], instances: &[AccelInstance]) -> Vec<u32> {
+    (0..instances.len() as u32)
+        .filter(|&i| {
+            let a = &instances[i as usize];
+            !blases[a.blas as usize].nodes.is_empty()
+                && AccelInstance::is_invertible(&a.object_to_world)
+                && !a.world_bounds.is_empty()
+        })
+        .collect()
 }

@@ -1,15 +1,16 @@
 //! Top-level acceleration structure: a BVH over instance world bounds.
 //!
-//! Built top-down with the same binned SAH builder as the BLAS (an
-//! agglomerative-clustering builder, Walter et al. 2008, can replace it:
-//! the node layout is shared).
+//! Built bottom-up by agglomerative clustering (`cluster`), or top-down
+//! with the BLAS's binned SAH builder (`BuildSettings::tlas_builder`); the
+//! node layout is shared, so the rest of the TLAS is the same for both.
 
 use std::time::Instant;
 
 use glam::{Affine3A, DMat3, DVec3, Vec3};
 
-use super::build::{build, BuildSettings};
+use super::build::{build, BuildSettings, TlasBuilder};
 use super::bvh::{sah_cost, shape, validate, validate_stats, BvhStats, Node};
+use super::cluster;
 use super::ray::Ray;
 use super::wide::Bvh8;
 use crate::geom::numerics::gamma64;
@@ -143,18 +144,27 @@ impl Tlas {
     pub fn build(instances: &[AccelInstance], ids: &[u32], settings: &BuildSettings) -> Tlas {
         let start = Instant::now();
         let bounds: Vec<Aabb> = ids.iter().map(|&i| instances[i as usize].world_bounds).collect();
-        let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
         // Instances are few and large: one per leaf keeps traversal simple.
         let settings = BuildSettings { max_leaf_size: 1, ..*settings };
-        let built = build(&bounds, &centroids, &settings);
+        let clustered = match settings.tlas_builder {
+            TlasBuilder::Cluster => cluster::build(&bounds),
+            TlasBuilder::Binned => None,
+        };
+        let built = clustered.unwrap_or_else(|| {
+            let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
+            build(&bounds, &centroids, &settings)
+        });
         let (depth, leaves) = shape(&built.nodes);
+        let sah = sah_cost(&built.nodes, settings.costs);
         let stats = BvhStats {
             nodes: built.nodes.len(),
             leaves,
             depth,
             primitives: ids.len(),
             references: ids.len(),
-            sah_cost: sah_cost(&built.nodes, settings.costs),
+            sah_cost: sah,
+            sah_cost_at_build: sah,
+            costs: settings.costs,
             build_time: start.elapsed(),
         };
         let instance_ids = built.order.iter().map(|&o| ids[o as usize]).collect();
@@ -170,7 +180,7 @@ impl Tlas {
             return Err(format!("instance id {i} out of {}", instances.len()));
         }
         validate(&self.nodes, n, 1, |k| instances[self.instance_ids[k] as usize].world_bounds)?;
-        self.wide.validate(n).map_err(|e| format!("wide tree: {e}"))?;
+        self.wide.validate(n).and_then(|()| self.wide.matches(&self.nodes)).map_err(|e| format!("wide tree: {e}"))?;
         validate_stats(&self.nodes, &self.stats, settings.costs)
     }
 }

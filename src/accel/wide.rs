@@ -12,6 +12,7 @@
 //! greedy rule as Embree's wide builders).
 
 use glam::Vec3;
+use rayon::prelude::*;
 
 use super::bvh::Node;
 use crate::geom::Aabb;
@@ -115,6 +116,11 @@ impl Node8 {
 pub struct Bvh8 {
     pub nodes: Vec<Node8>,
     pub root: Option<(ChildRef, Aabb)>,
+    /// The binary node each occupied slot was collapsed from (`u32::MAX`
+    /// for an empty slot): a refit copies the refitted binary boxes into
+    /// the same slots (`refit`), so the wide topology stays as collapsed.
+    /// Kept apart from `nodes` so that traversal does not load it.
+    pub sources: Vec<[u32; WIDTH]>,
 }
 
 impl Bvh8 {
@@ -125,9 +131,11 @@ impl Bvh8 {
             return Bvh8 {
                 nodes: Vec::new(),
                 root: Some((ChildRef::leaf(root.left_first, root.count), root.bounds())),
+                sources: Vec::new(),
             };
         }
         let mut nodes = vec![Node8::empty()];
+        let mut sources = vec![[u32::MAX; WIDTH]];
         // (wide node to fill, binary interior node whose children go into it)
         let mut todo = vec![(0usize, 0u32)];
         while let Some((wide, b)) = todo.pop() {
@@ -156,17 +164,67 @@ impl Bvh8 {
                     ChildRef::leaf(cn.left_first, cn.count)
                 } else {
                     nodes.push(Node8::empty());
+                    sources.push([u32::MAX; WIDTH]);
                     todo.push((nodes.len() - 1, c));
                     ChildRef::node(nodes.len() as u32 - 1)
                 };
                 nodes[wide].set_child(k, &cn.bounds(), child);
+                sources[wide][k] = c;
             }
         }
-        Bvh8 { nodes, root: Some((ChildRef::node(0), root.bounds())) }
+        Bvh8 { nodes, root: Some((ChildRef::node(0), root.bounds())), sources }
+    }
+
+    /// Copies the boxes of `binary`, refitted since the collapse (same
+    /// topology, see `bvh::refit`), into the slots they were collapsed to.
+    pub fn refit(&mut self, binary: &[Node]) {
+        if let (Some((_, bounds)), Some(root)) = (&mut self.root, binary.first()) {
+            *bounds = root.bounds();
+        }
+        self.nodes.par_iter_mut().zip(&self.sources).with_min_len(256).for_each(|(node, sources)| {
+            for (k, &c) in sources.iter().enumerate() {
+                if c != u32::MAX {
+                    let b = binary[c as usize].bounds();
+                    for axis in 0..3 {
+                        node.bounds[2 * axis][k] = b.min[axis];
+                        node.bounds[2 * axis + 1][k] = b.max[axis];
+                    }
+                }
+            }
+        });
     }
 
     pub fn memory_bytes(&self) -> usize {
-        self.nodes.len() * std::mem::size_of::<Node8>()
+        self.nodes.len() * std::mem::size_of::<Node8>() + self.sources.len() * std::mem::size_of::<[u32; WIDTH]>()
+    }
+
+    /// Every occupied slot holds the box of the binary node it came from
+    /// (bit for bit) and, for a leaf, its primitive range: the wide tree
+    /// is the binary tree's, also after a refit.
+    pub fn matches(&self, binary: &[Node]) -> Result<(), String> {
+        if let (Some((_, b)), Some(root)) = (&self.root, binary.first()) {
+            if *b != root.bounds() {
+                return Err(format!("root box {b:?} is not the binary root's {:?}", root.bounds()));
+            }
+        }
+        for (i, (node, sources)) in self.nodes.iter().zip(&self.sources).enumerate() {
+            for (k, &c) in sources.iter().enumerate() {
+                if node.occupied & (1 << k) == 0 {
+                    continue;
+                }
+                let Some(src) = binary.get(c as usize) else {
+                    return Err(format!("node {i} slot {k} comes from binary node {c} of {}", binary.len()));
+                };
+                if node.child_bounds(k) != src.bounds() {
+                    return Err(format!("node {i} slot {k} box differs from binary node {c}'s"));
+                }
+                let leaf = node.children[k].is_leaf();
+                if leaf != src.is_leaf() || (leaf && node.children[k].range() != (src.left_first, src.count)) {
+                    return Err(format!("node {i} slot {k} is not binary node {c}"));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Mean number of occupied child slots per node.
@@ -185,6 +243,9 @@ impl Bvh8 {
         let Some((root, root_box)) = self.root else {
             return if primitives == 0 { Ok(()) } else { Err(format!("empty tree over {primitives} primitives")) };
         };
+        if self.sources.len() != self.nodes.len() {
+            return Err(format!("{} nodes but {} slot sources", self.nodes.len(), self.sources.len()));
+        }
         let mut seen = vec![false; self.nodes.len()];
         let mut covered = vec![0u8; primitives];
         let mut stack = vec![(root, root_box)];
@@ -250,6 +311,17 @@ impl TriangleSoa {
             c.resize(triangles.len() + PAD, 0.0);
         }
         TriangleSoa { coords }
+    }
+
+    /// Overwrites the coordinates with those of `triangles` (as many as
+    /// the arrays were made for: a refit moves vertices, not the layout).
+    pub fn update(&mut self, triangles: &[[Vec3; 3]]) {
+        self.coords.par_iter_mut().enumerate().for_each(|(k, c)| {
+            let (vertex, axis) = (k / 3, k % 3);
+            for (x, t) in c.iter_mut().zip(triangles) {
+                *x = t[vertex][axis];
+            }
+        });
     }
 
     pub fn memory_bytes(&self) -> usize {

@@ -68,6 +68,9 @@ pub struct ViewArgs {
     /// BLAS builder (overrides the config key `bvh.builder`).
     #[arg(long, value_enum)]
     pub builder: Option<raypack::accel::Builder>,
+    /// TLAS builder (overrides the config key `bvh.tlas_builder`).
+    #[arg(long, value_enum)]
+    pub tlas_builder: Option<raypack::accel::TlasBuilder>,
     /// A TOML file overriding config/default.toml (any subset of its keys).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -85,7 +88,12 @@ pub struct ViewArgs {
 /// Runs `raypack view`: merges defaults, the config file and the command line, then opens the viewer.
 pub fn run_cli(args: ViewArgs) -> anyhow::Result<()> {
     let mut config = Config::load(args.config.as_deref())?;
-    config.apply(&CliOverrides { width: args.width, height: args.height, builder: args.builder });
+    config.apply(&CliOverrides {
+        width: args.width,
+        height: args.height,
+        builder: args.builder,
+        tlas_builder: args.tlas_builder,
+    });
     let scene = raypack::scene::scene_file(args.scene.as_deref()).map(Path::to_path_buf);
     let embedded = match (&scene, &args.scene) {
         (None, Some(name)) => name.to_string_lossy().into_owned(),

@@ -21,7 +21,8 @@ const MODES: [Mode; 4] = [Mode::Single, Mode::Packet4, Mode::Ranged, Mode::Parti
 
 impl OtherBuilder {
     pub fn new(world: &World, settings: &BuildSettings) -> OtherBuilder {
-        OtherBuilder { accel: Accel::build(&world.scene, settings), name: format!("raypack {}", settings.builder) }
+        let name = format!("raypack {} (TLAS {})", settings.builder, settings.tlas_builder);
+        OtherBuilder { accel: Accel::build(&world.scene, settings), name }
     }
 
     fn hint(tile_width: u32) -> TraceHint {

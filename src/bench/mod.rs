@@ -22,6 +22,7 @@ pub mod diffuse;
 #[cfg(feature = "embree")]
 pub mod embree;
 pub mod error;
+pub mod refit;
 
 use std::time::{Duration, Instant};
 

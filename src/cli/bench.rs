@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use glam::Vec3;
 
-use raypack::accel::{BuildSettings, Builder};
+use raypack::accel::{BuildSettings, Builder, TlasBuilder};
 use raypack::bench::error::{self as error_bench, ErrorOptions};
 use raypack::bench::{self, BenchConfig, Kind, Report, Rival, Variant};
 use raypack::render::{Mode, RayOrder, World};
@@ -99,6 +99,13 @@ pub struct BenchArgs {
     /// Embree: passes interleaved, ratios and agreement against it.
     #[arg(long, value_enum)]
     pub versus_builder: Option<Builder>,
+    /// TLAS builder of the timed worlds.
+    #[arg(long, value_enum, default_value_t = TlasBuilder::default())]
+    pub tlas_builder: TlasBuilder,
+    /// Time raypack with a TLAS from this builder (BLASes as the main
+    /// world's) as the rival instead of Embree; combines with --versus-builder.
+    #[arg(long, value_enum)]
+    pub versus_tlas_builder: Option<TlasBuilder>,
     /// SBVH spatial-split threshold (see `raypack stats --help`).
     #[arg(long, default_value_t = raypack::accel::build::DEFAULT_SPLIT_ALPHA, value_parser = super::parse_unit)]
     pub split_alpha: f32,
@@ -152,8 +159,16 @@ fn rival(args: &BenchArgs, world: &World) -> Result<Option<Box<dyn Rival>>> {
 }
 
 fn versus(args: &BenchArgs, world: &World) -> Option<Box<dyn Rival>> {
-    let builder = args.versus_builder?;
-    let settings = BuildSettings { builder, split_alpha: args.split_alpha, ..world.accel.settings };
+    if args.versus_builder.is_none() && args.versus_tlas_builder.is_none() {
+        return None;
+    }
+    let main = world.accel.settings;
+    let settings = BuildSettings {
+        builder: args.versus_builder.unwrap_or(main.builder),
+        tlas_builder: args.versus_tlas_builder.unwrap_or(main.tlas_builder),
+        split_alpha: args.split_alpha,
+        ..main
+    };
     Some(Box::new(bench::builders::OtherBuilder::new(world, &settings)))
 }
 
@@ -219,12 +234,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let geometry_only = args.geometry_only || args.with_embree();
 
-    if args.versus_builder.is_some() && args.with_embree() {
-        bail!("--versus-builder replaces Embree as the rival: add --no-embree");
+    let versus = args.versus_builder.is_some() || args.versus_tlas_builder.is_some();
+    if versus && args.with_embree() {
+        bail!("--versus-builder and --versus-tlas-builder replace Embree as the rival: add --no-embree");
     }
-    let builders = match (&args.builders[..], args.versus_builder) {
-        ([], Some(_)) => vec![Builder::default()],
-        ([], None) => Builder::ALL.to_vec(),
+    let builders = match (&args.builders[..], versus) {
+        ([], true) => vec![Builder::default()],
+        ([], false) => Builder::ALL.to_vec(),
         (b, _) => b.to_vec(),
     };
     let scenes = scene_paths(&args);
@@ -252,7 +268,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for path in &scenes {
         let scene = load_scene(&args, path, geometry_only)?;
         for &builder in &builders {
-            let settings = BuildSettings { builder, split_alpha: args.split_alpha, ..Default::default() };
+            let settings = BuildSettings {
+                builder,
+                tlas_builder: args.tlas_builder,
+                split_alpha: args.split_alpha,
+                ..Default::default()
+            };
             let mut world = World::new(scene.clone(), &settings);
             if let Some(u) = args.time.apply(&mut world)? {
                 println!("{}: {}", world.scene.name, super::describe_update(&u));

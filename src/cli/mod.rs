@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use glam::Vec3;
 
-use raypack::accel::{BuildSettings, Builder};
+use raypack::accel::{BuildSettings, Builder, TlasBuilder};
 use raypack::render::{DebugView, FrameUpdate, Mode, Modes, RayOrder, RenderSettings, SpawnOffset, World};
 use raypack::scene::{self, Camera, LoadOptions, Scene};
 
@@ -136,11 +136,19 @@ pub struct BvhArgs {
     /// overlap by more than this fraction of the root's surface area (0..=1).
     #[arg(long, default_value_t = raypack::accel::build::DEFAULT_SPLIT_ALPHA, value_parser = parse_unit)]
     pub split_alpha: f32,
+    /// TLAS builder: top-down binned SAH, or bottom-up agglomerative clustering (PLOC).
+    #[arg(long, value_enum, default_value_t = TlasBuilder::default())]
+    pub tlas_builder: TlasBuilder,
 }
 
 impl BvhArgs {
     pub fn apply(&self, settings: BuildSettings) -> BuildSettings {
-        BuildSettings { builder: self.builder, split_alpha: self.split_alpha, ..settings }
+        BuildSettings {
+            builder: self.builder,
+            tlas_builder: self.tlas_builder,
+            split_alpha: self.split_alpha,
+            ..settings
+        }
     }
 }
 
@@ -418,12 +426,13 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
         world.accel.settings.builder
     ));
     line(format!(
-        "TLAS: {} instances, {} nodes, depth {}, SAH cost {:.2}, build {:.3} ms{}",
+        "TLAS: {} instances, {} nodes, depth {}, SAH cost {:.2}, build {:.3} ms ({} builder){}",
         a.instances_in_tlas,
         a.tlas.nodes,
         a.tlas.depth,
         a.tlas.sah_cost,
         a.tlas.build_time.as_secs_f64() * 1e3,
+        world.accel.settings.tlas_builder,
         if a.skips_tlas { " (skipped: one identity instance)" } else { "" }
     ));
     let clips = s.animations();
