@@ -129,6 +129,7 @@ pub fn grown(node: &Node, by: f32) -> Node {
 }
 
 /// The TLAS: nodes whose leaves index `instance_ids`.
+#[derive(Clone, Debug)]
 pub struct Tlas {
     /// The binary tree (the packet kernels walk it).
     pub nodes: Vec<Node>,

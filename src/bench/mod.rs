@@ -23,6 +23,7 @@ pub mod diffuse;
 pub mod embree;
 pub mod error;
 pub mod refit;
+pub mod tlas;
 
 use std::time::{Duration, Instant};
 
@@ -612,6 +613,16 @@ pub fn record(world: &World, camera: &Camera, cfg: &BenchConfig) -> Vec<Batches>
 fn median(times: &mut [f64]) -> f64 {
     times.sort_by(f64::total_cmp);
     times[times.len() / 2]
+}
+
+/// Wall time (ms) of one `single`-mode pass of closest-hit queries over
+/// `rays`, in tile-sized batches on the current pool.
+fn time_closest(accel: &Accel, rays: &[Ray], hits: &mut [Hit]) -> f64 {
+    let start = Instant::now();
+    hits.par_chunks_mut(256).zip(rays.par_chunks(256)).for_each(|(h, r)| {
+        crate::accel::traverse::trace_closest(accel, Mode::Single, r, h, None);
+    });
+    start.elapsed().as_secs_f64() * 1e3
 }
 
 /// Times every variant (and every mode of `rival`) on every ray set, for

@@ -123,6 +123,24 @@ pub struct BenchArgs {
     /// Samples per pixel of the --error reference image.
     #[arg(long, default_value_t = ErrorOptions::default().reference_samples, value_parser = clap::value_parser!(u32).range(1..=4096))]
     pub reference_samples: u32,
+    /// Time the TLAS builders instead: build time, SAH cost and primary-ray
+    /// trace time on synthetic instance sets (uniform and clustered), and
+    /// TLAS refit against rebuild for moving instances (no scene arguments).
+    #[arg(long, conflicts_with_all = ["error", "refit"])]
+    pub tlas: bool,
+    /// Instance counts of --tlas.
+    #[arg(long, value_delimiter = ',', default_values_t = raypack::bench::tlas::TlasOptions::default().counts)]
+    pub instances: Vec<usize>,
+    /// Displacements of the moving instances of --tlas, in mean instance spacings.
+    #[arg(long, value_delimiter = ',', default_values_t = raypack::bench::tlas::TlasOptions::default().moves)]
+    pub moves: Vec<f32>,
+    /// Time BLAS refit against rebuild instead: every mesh of each scene
+    /// twisted by each --turns, refitted or rebuilt, traced.
+    #[arg(long, conflicts_with = "error")]
+    pub refit: bool,
+    /// Twists of --refit, in turns from the bottom of a mesh to its top.
+    #[arg(long, value_delimiter = ',', default_values_t = raypack::bench::refit::RefitOptions::default().turns)]
+    pub turns: Vec<f32>,
     /// Rays per kind and configuration compared with the f64 reference (--error).
     #[arg(long, default_value_t = ErrorOptions::default().geometry_rays)]
     pub geometry_rays: usize,
@@ -191,6 +209,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     if args.error {
         return run_error(&args, width, height);
+    }
+    if args.tlas {
+        return run_tlas(&args);
+    }
+    if args.refit {
+        return run_refit(&args);
     }
     let mut cfg = BenchConfig { width, height, tile_size: args.tile_size, passes: args.passes, ..Default::default() };
     if !args.threads.is_empty() {
@@ -409,6 +433,83 @@ fn cameras(args: &BenchArgs, world: &World) -> Vec<(String, Camera)> {
 }
 
 /// `bench --error`: the run-time-against-error sweep per scene and camera.
+/// `bench --tlas`.
+fn run_tlas(args: &BenchArgs) -> Result<()> {
+    if !args.scenes.is_empty() {
+        bail!("--tlas builds its own instance sets: give no scenes");
+    }
+    if args.instances.contains(&0) || args.moves.iter().any(|m| !(m.is_finite() && *m >= 0.0)) {
+        bail!("--instances must be at least 1 and --moves finite and >= 0");
+    }
+    let opts = bench::tlas::TlasOptions {
+        counts: args.instances.clone(),
+        passes: args.passes,
+        width: args.width.unwrap_or(640),
+        height: args.height.unwrap_or(360),
+        moves: args.moves.clone(),
+    };
+    println!(
+        "raypack bench --tlas: {}x{} primary rays, {} passes (median, interleaved), {} threads, CPU {}",
+        opts.width,
+        opts.height,
+        opts.passes,
+        rayon::current_num_threads(),
+        bench::cpu_model()
+    );
+    let report = bench::tlas::run(&opts, |line| println!("{line}"));
+    if let Some(path) = &args.json {
+        write_json(path, &report)?;
+    }
+    if report.builds.iter().any(|r| !r.identical) || report.motion.iter().any(|r| !r.identical) {
+        bail!("the TLAS builders (or refit and rebuild) gave different hits");
+    }
+    Ok(())
+}
+
+/// `bench --refit`.
+fn run_refit(args: &BenchArgs) -> Result<()> {
+    if args.turns.iter().any(|t| !t.is_finite()) {
+        bail!("--turns must be finite");
+    }
+    let opts = bench::refit::RefitOptions {
+        turns: args.turns.clone(),
+        passes: args.passes,
+        width: args.width.unwrap_or(640),
+        height: args.height.unwrap_or(360),
+    };
+    println!(
+        "raypack bench --refit: {}x{} primary rays, {} passes (median, interleaved), {} threads, CPU {}",
+        opts.width,
+        opts.height,
+        opts.passes,
+        rayon::current_num_threads(),
+        bench::cpu_model()
+    );
+    let mut rows = Vec::new();
+    for path in &scene_paths(args) {
+        let settings = BuildSettings {
+            builder: args.builders.first().copied().unwrap_or_default(),
+            tlas_builder: args.tlas_builder,
+            split_alpha: args.split_alpha,
+            ..Default::default()
+        };
+        let world = World::new(load_scene(args, path, args.geometry_only)?, &settings);
+        rows.extend(bench::refit::run(&world, &opts, |line| println!("{line}")).map_err(anyhow::Error::msg)?);
+    }
+    if let Some(path) = &args.json {
+        write_json(path, &rows)?;
+    }
+    if rows.iter().any(|r| !r.identical) {
+        bail!("refitted and rebuilt BVHs gave different hits");
+    }
+    Ok(())
+}
+
+fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
 fn run_error(args: &BenchArgs, width: u32, height: u32) -> Result<()> {
     let dir = args.report.clone().context("--error needs --report DIR")?;
     let opts = ErrorOptions {
