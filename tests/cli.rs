@@ -241,19 +241,20 @@ fn stats_reports_bvh() {
     positive("SBVH SAH cost", number_after(blas, "SAH cost"));
     let (refs, tris) = (number_after(blas, "mean),"), number_after(blas, "references to"));
     assert!(refs >= tris && tris == number_after(&stdout, "references to"), "{blas}");
-    // The clustering TLAS builder: named, its own cost within the same bounds.
-    let cluster = raypack(&["stats", "--tlas-builder", "cluster"]);
-    let (cluster_out, cluster_err) = text(&cluster);
-    assert!(cluster.status.success(), "{cluster_err}");
-    let tlas = cluster_out.lines().find(|l| l.starts_with("TLAS:")).expect("a TLAS line");
-    assert!(tlas.contains("(cluster builder)"), "{tlas}");
-    let binned_tlas = stdout.lines().find(|l| l.starts_with("TLAS:")).expect("a TLAS line");
-    assert!(binned_tlas.contains("(binned builder)"), "{binned_tlas}");
-    let world = World::new(default_scene(), &BuildSettings::default().with_tlas_builder(TlasBuilder::Cluster));
+    // The TLAS builders: the default (clustering) named, the other one
+    // named with its own cost within the same bounds.
+    let default_tlas = stdout.lines().find(|l| l.starts_with("TLAS:")).expect("a TLAS line");
+    assert!(default_tlas.contains("(cluster builder)"), "{default_tlas}");
+    let binned = raypack(&["stats", "--tlas-builder", "binned"]);
+    let (binned_out, binned_err) = text(&binned);
+    assert!(binned.status.success(), "{binned_err}");
+    let tlas = binned_out.lines().find(|l| l.starts_with("TLAS:")).expect("a TLAS line");
+    assert!(tlas.contains("(binned builder)"), "{tlas}");
+    let world = World::new(default_scene(), &BuildSettings::default().with_tlas_builder(TlasBuilder::Binned));
     let boxes: Vec<Aabb> = world.accel.instances.iter().map(|i| i.world_bounds).collect();
     let (lo, hi) = sah_bounds(&boxes, 1);
-    let sah = positive("cluster TLAS SAH cost", number_after(tlas, "SAH cost"));
-    assert!(rounds_from(sah, 2, lo, hi), "cluster TLAS SAH cost {sah} outside {lo:.2}..{hi:.2}: {tlas}");
+    let sah = positive("binned TLAS SAH cost", number_after(tlas, "SAH cost"));
+    assert!(rounds_from(sah, 2, lo, hi), "binned TLAS SAH cost {sah} outside {lo:.2}..{hi:.2}: {tlas}");
     assert_clean_error(&raypack(&["stats", "--tlas-builder", "sah"]), "cluster");
     assert_clean_error(&raypack(&["stats", "--builder", "kd"]), "binned");
     assert_clean_error(&raypack(&["stats", "--split-alpha", "2"]), "between 0 and 1");

@@ -53,9 +53,11 @@ impl std::fmt::Display for Builder {
 #[serde(rename_all = "lowercase")]
 pub enum TlasBuilder {
     /// Top-down binned SAH over instance centroids (this module).
-    #[default]
     Binned,
-    /// Bottom-up agglomerative clustering (`cluster`, PLOC).
+    /// Bottom-up agglomerative clustering (`cluster`, PLOC). The default:
+    /// 18-26% lower TLAS SAH cost and up to 1.3x faster primary rays on
+    /// instance sets of 100-100k, for 2-18x the build time (BENCHMARKS.md, "TLAS").
+    #[default]
     Cluster,
 }
 

@@ -16,12 +16,22 @@ use super::Accel;
 use crate::geom::{is_degenerate, Aabb};
 
 /// A refitted BLAS is due for a rebuild when its SAH cost exceeds the
-/// cost at build by this factor.
-pub const BLAS_REBUILD_RATIO: f32 = 1.3;
+/// cost at build by this factor. Measured on twisted meshes (BENCHMARKS.md,
+/// "Refit"): below ~1.4x the refitted trees traced within the noise of
+/// rebuilt ones (x0.9-1.1, one outlier), at 1.46-1.74x 5-24% slower, at
+/// 2.4x 24% slower; a rebuild costs 3.6-70x a refit, so it is started where
+/// the loss begins.
+pub const BLAS_REBUILD_RATIO: f32 = 1.5;
 
 /// The TLAS is rebuilt rather than refitted once a refit would leave its
-/// SAH cost this far above the cost at its last build.
-pub const TLAS_REBUILD_RATIO: f32 = 1.2;
+/// SAH cost this far above the cost at its last build. Rebuilding a TLAS
+/// is cheap next to tracing a frame (BENCHMARKS.md, "TLAS refit", under
+/// load: 0.2-24 ms for 100-1000 instances, 55-330 ms for 10k, against
+/// 0.36-2.4 s to trace 640x360 primary rays), while moving instances by
+/// three spacings left refitted trees 1.2-1.4x slower to trace: only
+/// motion small enough to keep the SAH within 5% (a fraction of the
+/// spacing, traced within noise) is refitted.
+pub const TLAS_REBUILD_RATIO: f32 = 1.05;
 
 /// Why a refit was refused; the tree is then left as it was.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -298,14 +308,14 @@ mod tests {
             Scene { meshes: vec![mesh.clone()], instances, materials: vec![Material::default()], ..Default::default() };
         let s = BuildSettings::default();
         let mut accel = Accel::build(&scene, &s);
-        let moved: Vec<Vec3> = mesh.positions.iter().map(|p| *p * Vec3::new(1.0, 1.1, 1.0)).collect();
+        let moved: Vec<Vec3> = mesh.positions.iter().map(|p| *p * Vec3::new(1.0, 1.02, 1.0)).collect();
         assert_eq!(accel.refit_mesh(0, &moved), Ok(TlasUpdate::Refitted));
         accel.tlas.validate(&accel.instances, &s).unwrap();
         for inst in &accel.instances {
             let b = accel.blases[0].bounds().transformed(&inst.object_to_world);
-            assert!(inst.world_bounds.contains(&b) && b.max.y > 4.35, "{:?}", inst.world_bounds);
+            assert!(inst.world_bounds.contains(&b) && b.max.y > 4.07, "{:?}", inst.world_bounds);
         }
-        assert!(accel.bounds().max.y > 4.35);
+        assert!(accel.bounds().max.y > 4.07);
         assert!(accel.tlas.sah_degradation() < TLAS_REBUILD_RATIO);
         assert_eq!(accel.refit_mesh(1, &moved), Err(RefitError::NoMesh { mesh: 1, meshes: 1 }));
         let rebuilt = Blas::build(&Mesh { positions: moved, ..mesh }, &scene.materials, &s);
