@@ -562,9 +562,15 @@ fn garbage_geometry_builds_bounded_and_degenerates_never_hit() {
             let (nodes, depth) = check_accel(name, &w, &settings);
             let valid = tris.iter().filter(|t| !is_degenerate(t[0], t[1], t[2])).count();
             let blas = &w.accel.blases[0];
+            // 200 bytes per valid triangle, plus what refits need: 12 of
+            // vertex indices per triangle, 32 of slot sources per wide node
+            // (18 per triangle is ample), and the 16 a BLAS keeps of each
+            // left-out degenerate triangle (a refit must refuse to leave out
+            // one that becomes hittable).
+            let degenerate = tris.len() - valid;
             assert!(
-                blas.memory_bytes() <= 200 * valid.max(1),
-                "{name}: {} bytes for {valid} triangles",
+                blas.memory_bytes() <= 230 * valid.max(1) + 16 * degenerate,
+                "{name}: {} bytes for {valid} triangles and {degenerate} degenerate ones",
                 blas.memory_bytes()
             );
             // Rays: at (finite) triangle points, and random.
