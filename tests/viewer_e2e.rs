@@ -315,9 +315,11 @@ fn viewer_end_to_end() {
     v.wait_for("primary mode -> ", Duration::from_secs(10));
     v.wait_for("shadow mode -> ", Duration::from_secs(10));
     v.wait_for("reflection mode -> ", Duration::from_secs(10));
+    // One press at a time: the log describes the net change of an event-loop
+    // turn, and a busy machine can deliver two presses in one turn.
     let views = raypack::render::DebugView::ALL;
-    key(&display, &window, &vec!["v"; views.len()]);
     for view in views.iter().skip(1).chain([&views[0]]) {
+        key(&display, &window, &["v"]);
         v.wait_for(&format!("debug view -> {}", view.name()), Duration::from_secs(10));
     }
 

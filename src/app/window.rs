@@ -403,20 +403,6 @@ impl App {
         self.input_candidate.get_or_insert(at);
     }
 
-    /// The camera as options for `raypack render`/`bench`, so a view found by
-    /// flying can be rendered again.
-    fn camera_options(&self) -> String {
-        let c = self.fly.camera();
-        let v = |v: glam::Vec3| format!("{},{},{}", v.x, v.y, v.z);
-        format!(
-            "--eye {} --target {} --up {} --fov {}",
-            v(c.position),
-            v(c.position + c.forward),
-            v(c.up),
-            c.yfov.to_degrees()
-        )
-    }
-
     /// Picks up a finished frame and puts it into pixels' buffer.
     fn collect_frame(&mut self, now: Instant) {
         let Some(gfx) = self.gfx.as_mut() else { return };
@@ -814,7 +800,7 @@ impl App {
                 }
             }
             Command::CopyCamera => {
-                let text = self.camera_options();
+                let text = crate::cli::CameraArgs::options_for(self.fly.camera());
                 log::info!("camera: {text}");
                 if let Some(g) = &self.gfx {
                     g.egui_ctx.copy_text(text.clone());

@@ -228,6 +228,23 @@ pub struct CameraArgs {
 }
 
 impl CameraArgs {
+    /// `camera` as the options that select it (`--eye --target --up --fov`),
+    /// so a view found by flying in the viewer can be rendered and
+    /// benchmarked. The target lies as far along the view as the eye is from
+    /// the origin (at least 1), so that target - eye keeps the direction to
+    /// f32 precision however far the camera is.
+    pub fn options_for(camera: &Camera) -> String {
+        let v = |v: Vec3| format!("{},{},{}", v.x, v.y, v.z);
+        let reach = camera.position.length().max(1.0);
+        format!(
+            "--eye {} --target {} --up {} --fov {}",
+            v(camera.position),
+            v(camera.position + camera.forward * reach),
+            v(camera.up),
+            camera.yfov.to_degrees()
+        )
+    }
+
     pub fn camera(&self, scene: &Scene) -> Result<Camera> {
         let mut cam = if let Some(eye) = self.eye {
             let target = self.target.context("--eye needs --target")?;
@@ -455,4 +472,48 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
         line(format!("warning: {w}"));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Parser)]
+    struct CameraOnly {
+        #[command(flatten)]
+        camera: CameraArgs,
+    }
+
+    #[test]
+    fn copied_camera_options_select_the_same_camera() {
+        let scene = scene::procedural::default_scene();
+        let cameras = [
+            Camera::look_at("near", Vec3::new(0.5, 1.25, -3.0), Vec3::ZERO, Vec3::Y, 50f32.to_radians()),
+            Camera::look_at(
+                "tilted",
+                Vec3::new(-2.0, 0.1, 7.5),
+                Vec3::new(1.0, -0.3, 0.2),
+                Vec3::X,
+                35f32.to_radians(),
+            ),
+            Camera::look_at(
+                "far",
+                Vec3::new(12000.0, -800.0, 4500.5),
+                Vec3::new(11990.0, -801.0, 4510.0),
+                Vec3::Y,
+                1.0,
+            ),
+        ];
+        for cam in cameras {
+            let text = CameraArgs::options_for(&cam);
+            let args = CameraOnly::try_parse_from(std::iter::once("raypack").chain(text.split(' ')))
+                .unwrap_or_else(|e| panic!("{}: {text}: {e}", cam.name));
+            let got = args.camera.camera(&scene).unwrap();
+            assert_eq!(got.position, cam.position, "{text}");
+            for (a, b, what) in [(got.forward, cam.forward, "forward"), (got.up, cam.up, "up")] {
+                assert!((a - b).length() < 1e-5, "{}: {what} {a} vs {b} from {text}", cam.name);
+            }
+            assert!((got.yfov - cam.yfov).abs() < 1e-6, "{}: fov {} vs {}", cam.name, got.yfov, cam.yfov);
+        }
+    }
 }

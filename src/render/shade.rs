@@ -1,12 +1,13 @@
 //! Surface evaluation at a hit, the Whitted shading terms, and the
 //! self-intersection-free origin offset for secondary rays.
 
-use glam::{DMat3, DVec3, Vec2, Vec3, Vec4};
+use glam::{DMat3, DVec3, Vec2, Vec3, Vec3A, Vec4};
 
 use crate::accel::triangle::T_ERROR;
 use crate::accel::{AccelInstance, Hit, Ray};
 use crate::geom::numerics::gamma64;
-use crate::scene::{Light, LightKind, Material, Scene};
+use crate::scene::texture::sample_lod_all;
+use crate::scene::{Light, LightKind, Material, Scene, Texture, TextureRef};
 
 use super::cone::{self, Cone};
 use super::settings::SpawnOffset;
@@ -53,7 +54,11 @@ pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surfa
     // Position from barycentrics in object space (more accurate than o + t d;
     // Wächter & Binder 2019), then to world.
     let object_position = p0 * w + p1 * u + p2 * v;
-    let position = inst.object_to_world.transform_point3(object_position);
+    // Identity instances (most of a typical glTF scene) skip the matrix
+    // products, whose terms would be exactly x * 1 + 0.
+    let position = if inst.identity { object_position } else { inst.object_to_world.transform_point3(object_position) };
+    let to_world =
+        |n: Vec3| if inst.identity { Vec3A::from(n).normalize_or_zero().into() } else { inst.normal_to_world(n) };
     let fresh;
     let errors = match world.instance_errors.get(hit.instance as usize) {
         Some(e) => e,
@@ -63,13 +68,13 @@ pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surfa
         }
     };
     let position_error = position_error(errors, [p0, p1, p2], [w, u, v], object_position, position);
-    let mut ng = inst.normal_to_world((p1 - p0).cross(p2 - p0));
+    let mut ng = to_world((p1 - p0).cross(p2 - p0));
     let mut ns = if mesh.normals.is_empty() {
         ng
     } else {
         let n = mesh.normals[tri[0]] * w + mesh.normals[tri[1]] * u + mesh.normals[tri[2]] * v;
         if n.length_squared() > 0.0 && n.is_finite() {
-            inst.normal_to_world(n)
+            to_world(n)
         } else {
             ng
         }
@@ -115,16 +120,19 @@ pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surfa
     } else {
         f32::NEG_INFINITY
     };
-    let sample = |r: &Option<crate::scene::TextureRef>, srgb: bool| {
-        r.as_ref()
-            .and_then(|t| {
-                let tex = scene.textures.get(t.texture as usize)?;
-                Some(tex.sample_lod(t.uv(uv), tex.lod(uv_lod + t.lod_bias()), srgb))
-            })
-            .unwrap_or(Vec4::ONE)
+    let sample = |t: Option<(&TextureRef, &Texture)>, srgb: bool| {
+        t.map_or(Vec4::ONE, |(r, tex)| tex.sample_lod(r.uv(uv), tex.lod(uv_lod + r.lod_bias()), srgb))
     };
-    let base_color = m.base_color * sample(&m.base_color_texture, true) * color;
-    let mr = sample(&m.metallic_roughness_texture, false);
+    let (base, mr) = (texture_of(scene, &m.base_color_texture), texture_of(scene, &m.metallic_roughness_texture));
+    let (base, mr) = match (base, mr) {
+        // Same transform and layout: one footprint for both maps.
+        (Some((rb, tb)), Some((rm, tm))) if rb.transform == rm.transform && tb.same_layout(tm) => {
+            let [b, m] = sample_lod_all([(tb, true), (tm, false)], rb.uv(uv), tb.lod(uv_lod + rb.lod_bias()));
+            (b, m)
+        }
+        _ => (sample(base, true), sample(mr, false)),
+    };
+    let base_color = m.base_color * base * color;
     Surface {
         position,
         position_error,
@@ -134,10 +142,15 @@ pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surfa
         base_color,
         metallic: (m.metallic * mr.z).clamp(0.0, 1.0),
         roughness: (m.roughness * mr.y).clamp(0.0, 1.0),
-        emissive: m.emissive * sample(&m.emissive_texture, true).truncate(),
+        emissive: m.emissive * sample(texture_of(scene, &m.emissive_texture), true).truncate(),
         material,
         uv_lod,
     }
+}
+
+/// A material's texture slot and the texture it names, if both exist.
+fn texture_of<'a>(scene: &'a Scene, slot: &'a Option<TextureRef>) -> Option<(&'a TextureRef, &'a Texture)> {
+    slot.as_ref().and_then(|r| Some((r, scene.textures.get(r.texture as usize)?)))
 }
 
 /// Schlick's Fresnel approximation.
@@ -184,23 +197,52 @@ pub fn light_sample(light: &Light, p: Vec3) -> Option<(Vec3, f32, Vec3)> {
     }
 }
 
-/// Direct light reflected towards `view` (unit, pointing away from the
-/// surface) from light direction `l`: Lambert diffuse for the dielectric
-/// part plus a normalised Blinn-Phong highlight weighted by Fresnel.
-pub fn brdf_cos(s: &Surface, f0: Vec3, l: Vec3, view: Vec3, diffuse_weight: f32) -> Vec3 {
-    let n = s.shading_normal;
-    let ndl = n.dot(l);
-    if ndl <= 0.0 || s.geometric_normal.dot(l) <= 0.0 {
-        return Vec3::ZERO;
+/// Direct light reflected by a surface: Lambert diffuse for the dielectric
+/// part plus a normalised Blinn-Phong highlight weighted by Fresnel, with
+/// the terms that do not depend on the light worked out once per hit.
+pub struct Brdf {
+    n: Vec3,
+    geometric_normal: Vec3,
+    f0: Vec3,
+    diffuse: Vec3,
+    shininess: f32,
+    /// Blinn-Phong's normalisation, (shininess + 8) / 8 pi.
+    norm: f32,
+}
+
+impl Brdf {
+    pub fn new(s: &Surface, f0: Vec3, diffuse_weight: f32) -> Brdf {
+        let albedo = s.base_color.truncate();
+        let alpha = (s.roughness * s.roughness).max(1e-3);
+        let shininess = (2.0 / (alpha * alpha) - 2.0).clamp(1.0, 4096.0);
+        Brdf {
+            n: s.shading_normal,
+            geometric_normal: s.geometric_normal,
+            f0,
+            diffuse: albedo * ((1.0 - s.metallic) * diffuse_weight / std::f32::consts::PI),
+            shininess,
+            norm: (shininess + 8.0) / (8.0 * std::f32::consts::PI),
+        }
     }
-    let albedo = s.base_color.truncate();
-    let diffuse = albedo * ((1.0 - s.metallic) * diffuse_weight / std::f32::consts::PI);
-    let h = (l + view).normalize_or_zero();
-    let alpha = (s.roughness * s.roughness).max(1e-3);
-    let shininess = (2.0 / (alpha * alpha) - 2.0).clamp(1.0, 4096.0);
-    let spec = schlick(f0, h.dot(view))
-        * ((shininess + 8.0) / (8.0 * std::f32::consts::PI) * n.dot(h).max(0.0).powf(shininess));
-    (diffuse + spec) * ndl
+
+    /// Light from unit direction `l` reflected towards `view` (unit,
+    /// pointing away from the surface), times the cosine at the surface.
+    #[inline]
+    pub fn cos_weighted(&self, l: Vec3, view: Vec3) -> Vec3 {
+        let n = self.n;
+        let ndl = n.dot(l);
+        if ndl <= 0.0 || self.geometric_normal.dot(l) <= 0.0 {
+            return Vec3::ZERO;
+        }
+        let h = (l + view).normalize_or_zero();
+        let ndh = n.dot(h).max(0.0);
+        // 0^shininess is 0 (shininess >= 1): no highlight, no powf.
+        if ndh == 0.0 {
+            return self.diffuse * ndl;
+        }
+        let spec = schlick(self.f0, h.dot(view)) * (self.norm * ndh.powf(self.shininess));
+        (self.diffuse + spec) * ndl
+    }
 }
 
 /// Mirror reflection about the shading normal, kept above the geometric surface.

@@ -244,7 +244,9 @@ impl Ctx<'_> {
         s.color.clear();
         s.color.resize(n, Vec3::ZERO);
         s.pixel_cost.clear();
-        s.pixel_cost.resize(n, RayCost::default());
+        if heatmap {
+            s.pixel_cost.resize(n, RayCost::default());
+        }
 
         let t0 = Instant::now();
         self.primary_rays(tile, s);
@@ -414,9 +416,10 @@ impl Ctx<'_> {
 
         if self.plan.direct_light {
             let origin = self.spawn_origin(&surf, surf.geometric_normal);
+            let brdf = shade::Brdf::new(&surf, f0, diffuse_weight);
             for light in self.lights {
                 let Some((l, dist, radiance)) = shade::light_sample(light, surf.position) else { continue };
-                let contribution = path.weight * radiance * shade::brdf_cos(&surf, f0, l, view, diffuse_weight);
+                let contribution = path.weight * radiance * brdf.cos_weighted(l, view);
                 if contribution.max_element() <= 0.0 {
                     continue;
                 }

@@ -156,17 +156,16 @@ fn wrap(coord: i64, size: u32, mode: Wrap) -> u32 {
 }
 
 impl Image {
-    #[inline]
-    fn texel(&self, x: u32, y: u32) -> [u8; 4] {
-        let i = 4 * (y as usize * self.width as usize + x as usize);
-        let t = &self.rgba8[i..i + 4];
+    #[inline(always)]
+    fn texel_at(&self, byte: usize) -> [u8; 4] {
+        let t = &self.rgba8[byte..byte + 4];
         [t[0], t[1], t[2], t[3]]
     }
 }
 
 /// A texel to linear float: RGB through `lut` (the sRGB table) if given.
-/// Divides (not multiplies by 1/255) so it equals `Texture::sample` bit for bit.
-#[inline]
+/// Divides (not multiplies by 1/255) so that every level and filter decodes alike.
+#[inline(always)]
 fn decode_with(t: [u8; 4], lut: Option<&[f32; 256]>) -> Vec4 {
     match lut {
         Some(l) => Vec4::new(l[t[0] as usize], l[t[1] as usize], l[t[2] as usize], t[3] as f32 / 255.0),
@@ -193,6 +192,65 @@ fn texel_coords(uv: Vec2, w: u32, h: u32) -> (f32, f32) {
     ((uv.x * w as f32).clamp(-1e9, 1e9) - 0.5, (uv.y * h as f32).clamp(-1e9, 1e9) - 0.5)
 }
 
+/// What a nearest or bilinear lookup of one level reads: the byte offsets
+/// of its texels (one, or four: top left, top right, bottom left, bottom
+/// right) and the bilinear weights. Textures of one layout share it.
+#[derive(Clone, Copy)]
+struct Taps {
+    bytes: [usize; 4],
+    fx: f32,
+    fy: f32,
+    bilinear: bool,
+}
+
+impl Taps {
+    #[inline(always)]
+    fn new(width: u32, height: u32, sampler: &Sampler, uv: Vec2, bilinear: bool) -> Taps {
+        let (ws, wt) = (sampler.wrap_s, sampler.wrap_t);
+        let (x, y) = texel_coords(uv, width, height);
+        let at = |x: u32, y: u32| 4 * (y as usize * width as usize + x as usize);
+        if !bilinear {
+            let (x, y) = (floor_i64(x + 0.5), floor_i64(y + 0.5));
+            let b = at(wrap(x, width, ws), wrap(y, height, wt));
+            return Taps { bytes: [b; 4], fx: 0.0, fy: 0.0, bilinear };
+        }
+        let (x0, y0) = (floor_i64(x), floor_i64(y));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let bytes = if x0 >= 0 && y0 >= 0 && x0 + 1 < width as i64 && y0 + 1 < height as i64 {
+            // Inside the image: two adjacent texels from each of two rows.
+            let (i, row) = (at(x0 as u32, y0 as u32), 4 * width as usize);
+            [i, i + 4, i + row, i + row + 4]
+        } else {
+            let (xa, xb) = (wrap(x0, width, ws), wrap(x0 + 1, width, ws));
+            let (ya, yb) = (wrap(y0, height, wt), wrap(y0 + 1, height, wt));
+            [at(xa, ya), at(xb, ya), at(xa, yb), at(xb, yb)]
+        };
+        Taps { bytes, fx, fy, bilinear }
+    }
+
+    /// The filtered, decoded value of `img` (of the size the taps were made for).
+    #[inline(always)]
+    fn read(&self, img: &Image, lut: Option<&[f32; 256]>) -> Vec4 {
+        let a = decode_with(img.texel_at(self.bytes[0]), lut);
+        if !self.bilinear {
+            return a;
+        }
+        let b = decode_with(img.texel_at(self.bytes[1]), lut);
+        let c = decode_with(img.texel_at(self.bytes[2]), lut);
+        let d = decode_with(img.texel_at(self.bytes[3]), lut);
+        a.lerp(b, self.fx).lerp(c.lerp(d, self.fx), self.fy)
+    }
+}
+
+/// Which levels a filtered lookup reads: level `k`, blended towards level
+/// `k + 1` by `f` when `f > 0`, each bilinear or nearest.
+#[derive(Clone, Copy)]
+struct LevelPick {
+    k: usize,
+    f: f32,
+    bilinear: bool,
+}
+
 impl Texture {
     /// A texture without mip-maps (see [`build_mips`]).
     pub fn new(name: String, image: Arc<Image>, sampler: Sampler) -> Texture {
@@ -208,32 +266,20 @@ impl Texture {
         }
     }
 
-    fn texel(&self, x: i64, y: i64) -> [u8; 4] {
-        let img = &*self.image;
-        img.texel(wrap(x, img.width, self.sampler.wrap_s), wrap(y, img.height, self.sampler.wrap_t))
+    /// The same base size, sampler and number of levels: every lookup reads
+    /// the same texels with the same weights (see [`sample_lod_all`]).
+    pub fn same_layout(&self, o: &Texture) -> bool {
+        (self.image.width, self.image.height) == (o.image.width, o.image.height)
+            && self.sampler == o.sampler
+            && self.mips.levels.len() == o.mips.levels.len()
     }
 
     /// Bilinear (or nearest) sample of the base level at `uv`; `srgb`
     /// decodes RGB from sRGB. Filtering happens after decoding, in linear
     /// space. Non-finite uv reads texel (0,0).
     pub fn sample(&self, uv: Vec2, srgb: bool) -> Vec4 {
-        let decode = |t: [u8; 4]| {
-            let ch = |c: u8| if srgb { srgb_to_linear(c) } else { c as f32 / 255.0 };
-            Vec4::new(ch(t[0]), ch(t[1]), ch(t[2]), t[3] as f32 / 255.0)
-        };
         let img = &*self.image;
-        let (x, y) = texel_coords(uv, img.width, img.height);
-        if self.sampler.nearest {
-            return decode(self.texel((x + 0.5).floor() as i64, (y + 0.5).floor() as i64));
-        }
-        let (x0, y0) = (x.floor(), y.floor());
-        let (fx, fy) = (x - x0, y - y0);
-        let (x0, y0) = (x0 as i64, y0 as i64);
-        let a = decode(self.texel(x0, y0));
-        let b = decode(self.texel(x0 + 1, y0));
-        let c = decode(self.texel(x0, y0 + 1));
-        let d = decode(self.texel(x0 + 1, y0 + 1));
-        a.lerp(b, fx).lerp(c.lerp(d, fx), fy)
+        Taps::new(img.width, img.height, &self.sampler, uv, !self.sampler.nearest).read(img, srgb.then_some(&*SRGB_LUT))
     }
 
     /// Alpha only, bilinear on the base level, for the any-hit alpha test.
@@ -254,58 +300,63 @@ impl Texture {
     /// filter on the base level, or its minification filter, trilinear by
     /// default. Levels past the last clamp to it.
     pub fn sample_lod(&self, uv: Vec2, lod: f32, srgb: bool) -> Vec4 {
-        let lut = srgb.then_some(&*SRGB_LUT);
+        let [c] = sample_lod_all([(self, srgb)], uv, lod);
+        c
+    }
+
+    /// The levels a lookup at `lod` reads.
+    #[inline]
+    fn pick(&self, lod: f32) -> LevelPick {
         // NaN (degenerate footprint) and magnification read the base level
         // with the magnification filter (the same values as `sample`).
         if !(lod > 0.0) {
-            return self.filtered(0, uv, !self.sampler.nearest, lut);
+            return LevelPick { k: 0, f: 0.0, bilinear: !self.sampler.nearest };
         }
         let (bilinear, mipmapped, blend) = self.sampler.min_filter.parts();
         let last = self.mips.levels.len();
         if !mipmapped || last == 0 {
-            return self.filtered(0, uv, bilinear, lut);
+            return LevelPick { k: 0, f: 0.0, bilinear };
         }
         let lod = lod.min(last as f32);
         if !blend {
-            return self.filtered((lod + 0.5) as usize, uv, bilinear, lut);
+            return LevelPick { k: (lod + 0.5) as usize, f: 0.0, bilinear };
         }
         let k = lod as usize;
-        let f = lod - k as f32;
-        let a = self.filtered(k, uv, bilinear, lut);
-        if f == 0.0 || k == last {
-            return a;
-        }
-        a.lerp(self.filtered(k + 1, uv, bilinear, lut), f)
+        let f = if k == last { 0.0 } else { lod - k as f32 };
+        LevelPick { k, f, bilinear }
     }
+}
 
-    /// Nearest or bilinear sample of level `k`.
-    #[inline]
-    fn filtered(&self, k: usize, uv: Vec2, bilinear: bool, lut: Option<&[f32; 256]>) -> Vec4 {
-        let img = self.level(k);
-        let (ws, wt) = (self.sampler.wrap_s, self.sampler.wrap_t);
-        let (x, y) = texel_coords(uv, img.width, img.height);
-        if !bilinear {
-            let (x, y) = (floor_i64(x + 0.5), floor_i64(y + 0.5));
-            return decode_with(img.texel(wrap(x, img.width, ws), wrap(y, img.height, wt)), lut);
+/// [`Texture::sample_lod`] of several textures of one layout
+/// ([`Texture::same_layout`]) at the same `uv` and `lod`, each with its own
+/// sRGB flag: the levels, texel positions and weights are worked out once
+/// (a material's base color and metallic-roughness maps usually share
+/// them). Each result equals its own `sample_lod` bit for bit.
+#[inline]
+pub fn sample_lod_all<const N: usize>(textures: [(&Texture, bool); N], uv: Vec2, lod: f32) -> [Vec4; N] {
+    let first = textures[0].0;
+    debug_assert!(textures.iter().all(|(t, _)| t.same_layout(first)));
+    let srgb = if textures.iter().any(|&(_, s)| s) { Some(&*SRGB_LUT) } else { None };
+    let lut = |s: bool| if s { srgb } else { None };
+    let pick = first.pick(lod);
+    // Loops, not `array::map`, which the compiler leaves as a call.
+    let read = |k: usize, out: &mut [Vec4; N], blend: Option<f32>| {
+        let img = first.level(k);
+        let taps = Taps::new(img.width, img.height, &first.sampler, uv, pick.bilinear);
+        for (o, &(t, s)) in out.iter_mut().zip(&textures) {
+            let c = taps.read(t.level(k), lut(s));
+            *o = match blend {
+                Some(f) => o.lerp(c, f),
+                None => c,
+            };
         }
-        let (x0, y0) = (floor_i64(x), floor_i64(y));
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let (w, h) = (img.width as i64, img.height as i64);
-        let [a, b, c, d] = if x0 >= 0 && y0 >= 0 && x0 + 1 < w && y0 + 1 < h {
-            // Inside the image: two adjacent texels from each of two rows.
-            let i = 4 * (y0 as usize * img.width as usize + x0 as usize);
-            let row = 4 * img.width as usize;
-            let (top, bottom) = (&img.rgba8[i..i + 8], &img.rgba8[i + row..i + row + 8]);
-            let t = |r: &[u8], k: usize| [r[k], r[k + 1], r[k + 2], r[k + 3]];
-            [t(top, 0), t(top, 4), t(bottom, 0), t(bottom, 4)]
-        } else {
-            let (xa, xb) = (wrap(x0, img.width, ws), wrap(x0 + 1, img.width, ws));
-            let (ya, yb) = (wrap(y0, img.height, wt), wrap(y0 + 1, img.height, wt));
-            [img.texel(xa, ya), img.texel(xb, ya), img.texel(xa, yb), img.texel(xb, yb)]
-        };
-        let [a, b, c, d] = [a, b, c, d].map(|t| decode_with(t, lut));
-        a.lerp(b, fx).lerp(c.lerp(d, fx), fy)
+    };
+    let mut out = [Vec4::ZERO; N];
+    read(pick.k, &mut out, None);
+    if pick.f != 0.0 {
+        read(pick.k + 1, &mut out, Some(pick.f));
     }
+    out
 }
 
 /// Builds the mip chain of every texture (in parallel; an image shared by
@@ -559,6 +610,43 @@ mod tests {
             let s = t.sample_lod(Vec2::new(0.999, 0.5), 1.0, false);
             assert!((s.x - right_edge).abs() < 0.01, "{wrap:?}: {s}");
         }
+    }
+
+    #[test]
+    fn textures_of_one_layout_sampled_together_equal_their_own_samples() {
+        // Two different 16x8 images, one read as sRGB, one as data, under every minFilter.
+        let px = |k: u32| -> Vec<[u8; 4]> {
+            (0..128u32)
+                .map(|i| [(i * 7 + k) as u8, (i * 13) as u8 ^ k as u8, (i * 31 + 5 * k) as u8, (i * 3) as u8])
+                .collect()
+        };
+        let (mut a, mut b) = (tex(16, 8, &px(1), Wrap::Repeat), tex(16, 8, &px(90), Wrap::Repeat));
+        build_mips(std::slice::from_mut(&mut a), &[MipUse::COLOR]);
+        build_mips(std::slice::from_mut(&mut b), &[MipUse::DATA]);
+        assert!(a.same_layout(&b));
+        for filter in [
+            MinFilter::Nearest,
+            MinFilter::LinearMipmapNearest,
+            MinFilter::NearestMipmapLinear,
+            MinFilter::LinearMipmapLinear,
+        ] {
+            a.sampler.min_filter = filter;
+            b.sampler.min_filter = filter;
+            for i in 0..200 {
+                let uv = Vec2::new(i as f32 * 0.0377 - 2.1, 1.7 - i as f32 * 0.0213);
+                let lod = i as f32 * 0.031 - 1.0;
+                let [sa, sb] = sample_lod_all([(&a, true), (&b, false)], uv, lod);
+                assert_eq!(
+                    (sa, sb),
+                    (a.sample_lod(uv, lod, true), b.sample_lod(uv, lod, false)),
+                    "{filter:?} {uv} {lod}"
+                );
+            }
+        }
+        // A different size or sampler is another layout.
+        assert!(!a.same_layout(&tex(8, 8, &px(1)[..64], Wrap::Repeat)));
+        b.sampler.wrap_s = Wrap::ClampToEdge;
+        assert!(!a.same_layout(&b));
     }
 
     #[test]
