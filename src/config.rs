@@ -547,6 +547,12 @@ mod tests {
     }
 
     #[test]
+    fn exact_mode_is_a_render_key() {
+        assert!(!user("").unwrap().render.exact);
+        assert!(user("[render]\nexact = true\n").unwrap().render.exact);
+    }
+
+    #[test]
     fn wrong_type_is_named() {
         let e = user("[view]\nresolution_scale = \"half\"\n").unwrap_err().to_string();
         assert!(e.contains("view.resolution_scale"), "{e}");

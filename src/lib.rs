@@ -21,6 +21,7 @@
 pub mod accel;
 pub mod bench;
 pub mod config;
+pub mod exact;
 pub mod geom;
 pub mod panic;
 pub mod rayfile;

@@ -171,41 +171,54 @@ fn same(a: &Hit, b: &Hit) -> bool {
 
 const BATCH: usize = 256;
 
+/// Closest hits of `rays` (through exact mode when `hint.exact`).
 fn closest(w: &World, mode: Mode, hint: &TraceHint, rays: &[Ray], batch: usize) -> Vec<Hit> {
     let mut hits = vec![Hit::MISS; rays.len()];
-    hits.par_chunks_mut(batch)
-        .zip(rays.par_chunks(batch))
-        .for_each(|(h, r)| trace_closest_hinted(&w.accel, mode, hint, r, h, None));
+    let exact = hint.exact.then(|| w.exact());
+    hits.par_chunks_mut(batch).zip(rays.par_chunks(batch)).for_each(|(h, r)| match &exact {
+        Some(e) => e.closest(mode, hint, r, h, None),
+        None => trace_closest_hinted(&w.accel, mode, hint, r, h, None),
+    });
     hits
 }
 
 fn occluded(w: &World, mode: Mode, hint: &TraceHint, rays: &[Ray], batch: usize) -> Vec<bool> {
     let mut occ = vec![false; rays.len()];
-    occ.par_chunks_mut(batch)
-        .zip(rays.par_chunks(batch))
-        .for_each(|(o, r)| trace_occluded_hinted(&w.accel, mode, hint, r, o, None));
+    let exact = hint.exact.then(|| w.exact());
+    occ.par_chunks_mut(batch).zip(rays.par_chunks(batch)).for_each(|(o, r)| match &exact {
+        Some(e) => e.occluded(mode, hint, r, o, None),
+        None => trace_occluded_hinted(&w.accel, mode, hint, r, o, None),
+    });
     occ
 }
 
 /// Hints to try a mode with: every SIMD level (and the portable lanes),
-/// packet sizes and orders.
-fn hints(kind: Option<RayKind>, tile_width: u32) -> Vec<TraceHint> {
+/// packet sizes and orders; exact mode's hits when `exact`.
+fn hints(kind: Option<RayKind>, tile_width: u32, exact: bool) -> Vec<TraceHint> {
     let mut out = Vec::new();
     for level in Level::ALL.into_iter().filter(|l| l.available()) {
-        out.push(TraceHint { kind, tile_width, simd: Some(level), ..TraceHint::default() });
+        out.push(TraceHint { kind, tile_width, simd: Some(level), exact, ..TraceHint::default() });
     }
     for (size, order) in
         [(8, RayOrder::RowMajor), (32, RayOrder::Quadrant), (4, RayOrder::Morton), (13, RayOrder::Morton)]
     {
-        out.push(TraceHint { kind, tile_width, packet_size: size, ray_order: order, ..TraceHint::default() });
+        out.push(TraceHint { kind, tile_width, packet_size: size, ray_order: order, exact, ..TraceHint::default() });
     }
     out
 }
 
-/// Compares every mode with `single` on `rays`; returns the mismatch count
-/// (and prints the first few).
-fn check(label: &str, w: &World, kind: Option<RayKind>, tile_width: u32, rays: &[Ray], batch: usize) -> usize {
-    let base = TraceHint { kind, tile_width, ..TraceHint::default() };
+/// Compares every mode with `single` on `rays` (both in exact mode when
+/// `exact`); returns the mismatch count (and prints the first few).
+fn check(
+    label: &str,
+    w: &World,
+    kind: Option<RayKind>,
+    tile_width: u32,
+    rays: &[Ray],
+    batch: usize,
+    exact: bool,
+) -> usize {
+    let base = TraceHint { kind, tile_width, exact, ..TraceHint::default() };
     let want = closest(w, Mode::Single, &base, rays, batch);
     // Occlusion at the ray's own tmax and just at / below its closest hit.
     let mut occ_rays = rays.to_vec();
@@ -218,7 +231,7 @@ fn check(label: &str, w: &World, kind: Option<RayKind>, tile_width: u32, rays: &
     let want_occ = occluded(w, Mode::Single, &base, &occ_rays, batch);
     let mut bad = 0;
     for mode in Mode::ALL.into_iter().filter(|&m| m != Mode::Single) {
-        for hint in hints(kind, tile_width) {
+        for hint in hints(kind, tile_width, exact) {
             let t0 = Instant::now();
             let got = closest(w, mode, &hint, rays, batch);
             if std::env::var("PACKETS_VERBOSE").is_ok() {
@@ -273,12 +286,15 @@ fn world_case(name: &str, w: &World, random: usize, seed: u64) {
         counts.push(format!("{} {}", kind.name(), set.rays.len()));
         // Primary rays: in tile batches with the tile layout.
         let (tw, batch) = if kind == RayKind::Primary { (16, 256) } else { (0, BATCH) };
-        bad += check(&format!("{name} {}", kind.name()), w, Some(kind), tw, &set.rays, batch);
+        bad += check(&format!("{name} {}", kind.name()), w, Some(kind), tw, &set.rays, batch, false);
         // The same rays with no hint at all, in odd-sized batches.
-        bad += check(&format!("{name} {} (no hint)", kind.name()), w, None, 0, &set.rays, 100);
+        bad += check(&format!("{name} {} (no hint)", kind.name()), w, None, 0, &set.rays, 100, false);
+        // Exact mode: the same in every mode too.
+        bad += check(&format!("{name} {} (exact)", kind.name()), w, Some(kind), tw, &set.rays, batch, true);
     }
     let rays = random_rays(w, random, seed);
-    bad += check(&format!("{name} random"), w, None, 0, &rays, BATCH);
+    bad += check(&format!("{name} random"), w, None, 0, &rays, BATCH, false);
+    bad += check(&format!("{name} random (exact)"), w, None, 0, &rays[..random / 4], BATCH, true);
     println!(
         "packets {name}: rays {} + {random} random, modes {:?}, {bad} mismatches, {:.1?}",
         counts.join(", "),

@@ -77,16 +77,21 @@ impl Hit {
     }
 }
 
-/// Work done for one ray: BVH nodes visited and triangles tested.
+/// Work done for one ray: BVH nodes visited and triangles tested; and,
+/// in exact mode (`TraceHint::exact`), whether a triangle test met an
+/// answer rounding could have decided (the ray needs the f64 re-evaluation
+/// of `crate::exact`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct RayCost {
     pub nodes: u32,
     pub triangles: u32,
+    pub uncertain: bool,
 }
 
 impl std::ops::AddAssign for RayCost {
     fn add_assign(&mut self, o: RayCost) {
         self.nodes += o.nodes;
         self.triangles += o.triangles;
+        self.uncertain |= o.uncertain;
     }
 }

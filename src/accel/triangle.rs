@@ -10,6 +10,7 @@
 use glam::Vec3;
 
 use super::ray::Ray;
+use super::tlas::AccelInstance;
 use crate::geom::numerics::gamma;
 
 /// Per-ray constants of the watertight test (and the slab test).
@@ -32,6 +33,10 @@ pub struct RayPre {
     /// component): the slab test must then treat `0 * inf = NaN` as "on the
     /// slab plane" (see `traverse::slab`).
     pub robust: bool,
+    /// Exact mode: the error model of this ray's edge functions, so the
+    /// test can report an answer that rounding could have decided (see
+    /// [`EdgeError`]); None (the default) tests as fast as it can.
+    pub edge: Option<EdgeError>,
 }
 
 impl RayPre {
@@ -66,7 +71,78 @@ impl RayPre {
             sy: d[ky] / d[kz],
             sz: 1.0 / d[kz],
             robust: !inv_dir.is_finite(),
+            edge: None,
         }
+    }
+}
+
+/// Exact mode's error model of the watertight test (Woop et al. 2013) on
+/// one ray: an edge function of the sheared vertex coordinates (largest
+/// magnitude `m`, largest depth along kz `z`) is within
+/// `m * (rel * (m + z) + abs)` of its exact value. Each coordinate is off by
+/// ~5u (m + z) (the subtraction of the origin, the shear factor and its
+/// product) plus the ray's input error, and the two products and their
+/// difference add ~6u m^2; `rel` = 64u covers that twice over. An object-space
+/// ray carries the f32 instance transform's error too (`EdgeError::object`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeError {
+    pub rel: f32,
+    pub abs: f32,
+}
+
+/// Relative error of t an exact-mode test allows for its own rounding, in
+/// units of the deepest vertex depth (twice `T_ERROR`, as the f64 reference).
+pub const T_DOUBT: f32 = 2.0 * T_ERROR;
+
+impl EdgeError {
+    /// A world-space ray: its coordinates are exact.
+    pub const WORLD: EdgeError = EdgeError { rel: 64.0 * f32::EPSILON * 0.5, abs: 0.0 };
+
+    /// The ray of world origin `origin` mapped into `inst`'s object space by
+    /// its f32 inverse: the origin is off by ~(kappa + 3)u (|W| |o| + |w|)
+    /// (kappa = `depth_scale`, the inverse's own error plus applying it),
+    /// the direction by (kappa + 3)u relative; they enter every coordinate
+    /// (origin) and the shear (direction, times the depth).
+    pub fn object(inst: &AccelInstance, origin: Vec3) -> EdgeError {
+        if inst.identity {
+            return EdgeError::WORLD;
+        }
+        let w = &inst.world_to_object;
+        let norm = (0..3).map(|i| w.matrix3.row(i).abs().element_sum()).fold(0.0, f32::max);
+        let k = 2.0 * (inst.depth_scale + 3.0) * f32::EPSILON * 0.5;
+        let d_origin = k * (norm * origin.abs().max_element() + Vec3::from(w.translation).abs().max_element());
+        let e = EdgeError { rel: EdgeError::WORLD.rel + 8.0 * k, abs: 16.0 * d_origin };
+        // An overflowing bound doubts everything rather than nothing.
+        if e.abs.is_finite() {
+            e
+        } else {
+            EdgeError { rel: f32::INFINITY, abs: f32::INFINITY }
+        }
+    }
+
+    /// Whether rounding could flip the sign of an edge function: the
+    /// smallest |U|, |V|, |W| is within the bound (`m`, `z` as above; NaN
+    /// doubts). Returns the bound too.
+    #[inline(always)]
+    pub fn near_edge(&self, xy: [f32; 6], z: [f32; 3], uvw: [f32; 3]) -> (bool, f32) {
+        let m = xy.iter().fold(0f32, |a, &b| a.max(b.abs()));
+        let zm = z[0].abs().max(z[1].abs()).max(z[2].abs());
+        let bound = m * (self.rel * (m + zm) + self.abs);
+        let least = uvw[0].abs().min(uvw[1].abs()).min(uvw[2].abs());
+        (!(least > bound), bound)
+    }
+
+    /// Whether rounding could move t (of a triangle seen inside its edges,
+    /// determinant `det`, sheared vertex depths `zs`) across `tmin` or
+    /// `tmax`: t's own rounding (`T_DOUBT` of the deepest vertex), the edge
+    /// errors times the depths' spread, and the input error along the ray;
+    /// `tmax` (the closest hit so far) gets twice that, for the other hit's error.
+    #[inline(always)]
+    pub fn near_interval(&self, bound: f32, det: f32, zs: [f32; 3], sz: f32, t: f32, tmin: f32, tmax: f32) -> bool {
+        let depth = zs[0].abs().max(zs[1].abs()).max(zs[2].abs());
+        let spread = zs[0].max(zs[1]).max(zs[2]) - zs[0].min(zs[1]).min(zs[2]);
+        let err = T_DOUBT * depth + 3.0 * bound / det.abs() * spread + self.abs * sz.abs();
+        !((t - tmin).abs() > err) || !((t - tmax).abs() > 2.0 * err)
     }
 }
 
@@ -93,6 +169,31 @@ fn edge(ax: f32, ay: f32, bx: f32, by: f32) -> f32 {
 /// Both faces are hit. Degenerate (zero-area) triangles never hit.
 #[inline(always)]
 pub fn intersect(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32) -> Option<TriHit> {
+    intersect_doubting(ray, v0, v1, v2, tmax, &mut false)
+}
+
+/// [`intersect`], setting `doubt` when the ray's [`EdgeError`] (exact mode)
+/// says rounding could have decided the answer: an edge function within
+/// its bound of zero, or t within its bound of tmin or tmax. The lanes of
+/// `lanes::woop_sheared` perform the same checks.
+#[inline(always)]
+pub fn intersect_doubting(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32, doubt: &mut bool) -> Option<TriHit> {
+    woop(ray, v0, v1, v2, tmax, doubt, true)
+}
+
+/// The values (t, u, v) `intersect` computes for the triangle, whether it
+/// hits or not (u or v may be negative, t outside the interval, or not
+/// finite for a ray in the triangle's plane): exact mode's f32 answer for
+/// a triangle the f64 re-evaluation found.
+pub fn plane_hit(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3) -> TriHit {
+    let none = TriHit { t: f32::NAN, u: f32::NAN, v: f32::NAN };
+    woop(ray, v0, v1, v2, f32::INFINITY, &mut false, false).unwrap_or(none)
+}
+
+/// The watertight test; `reject`: return None for a miss (else the values
+/// of any triangle with a non-zero determinant).
+#[inline(always)]
+fn woop(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32, doubt: &mut bool, reject: bool) -> Option<TriHit> {
     let (kx, ky, kz) = (ray.kx, ray.ky, ray.kz);
     let a = v0 - ray.origin;
     let b = v1 - ray.origin;
@@ -106,7 +207,11 @@ pub fn intersect(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32) -> Optio
     let u = edge(cx, cy, bx, by);
     let v = edge(ax, ay, cx, cy);
     let w = edge(bx, by, ax, ay);
-    if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
+    let near = ray.edge.map(|e| e.near_edge([ax, ay, bx, by, cx, cy], [a[kz], b[kz], c[kz]], [u, v, w]));
+    if let Some((true, _)) = near {
+        *doubt = true;
+    }
+    if reject && (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
         return None;
     }
     let det = u + v + w;
@@ -119,7 +224,12 @@ pub fn intersect(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32) -> Optio
     let t_scaled = u * az + v * bz + w * cz;
     let inv_det = 1.0 / det;
     let t = t_scaled * inv_det;
-    if !(t >= ray.tmin && t <= tmax) {
+    if let (Some(e), Some((_, bound))) = (ray.edge, near) {
+        if e.near_interval(bound, det, [az, bz, cz], ray.sz, t, ray.tmin, tmax) {
+            *doubt = true;
+        }
+    }
+    if reject && !(t >= ray.tmin && t <= tmax) {
         return None;
     }
     Some(TriHit { t, u: v * inv_det, v: w * inv_det })

@@ -488,6 +488,13 @@ fn rendering(ui: &mut Ui, controls: &mut Controls, facts: &Facts<'_>) {
         ui.checkbox(&mut r.refractions, "refractions");
     });
     ui.add(egui::Slider::new(&mut r.max_depth, 0..=16).text("max depth"));
+    // Exact mode: the first exact frame builds the scene's f64 reference
+    // (in the render job; seconds on large scenes).
+    let exact_label = if r.exact && !facts.world.exact_ready() { "exact (building f64 reference…)" } else { "exact" };
+    ui.checkbox(&mut r.exact, exact_label).on_hover_text(
+        "Every hit and shadow test equals the f64 reference's: the rays the f32 traversal doubts \
+         (an edge, tmin or a tie within rounding) are traced again in f64.",
+    );
     ui.add(egui::Slider::new(&mut v.resolution_scale, 0.1..=1.0).text("resolution scale"));
     ui.horizontal(|ui| {
         ui.checkbox(&mut v.auto_scale, "auto scale");

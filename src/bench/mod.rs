@@ -31,10 +31,10 @@ use glam::Vec3;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
+use crate::accel::traverse::TraceHint;
 use crate::accel::{Accel, Hit, Ray};
 use crate::render::tiles::{record_rays, RaySet};
-use crate::render::{Mode, RayKind, RayOrder, RenderSettings, World};
+use crate::render::{Mode, RayKind, RayOrder, RayQueries, RenderSettings, World};
 use crate::scene::{AlphaMode, Camera, Scene};
 use crate::simd::Level;
 
@@ -106,6 +106,8 @@ pub struct Variant {
     /// None: the best level of this CPU.
     #[serde(serialize_with = "ser_level")]
     pub simd: Option<Level>,
+    /// Exact mode (`crate::exact`): the doubtful rays re-evaluated in f64.
+    pub exact: bool,
 }
 
 fn ser_level<S: serde::Serializer>(l: &Option<Level>, s: S) -> Result<S::Ok, S::Error> {
@@ -114,10 +116,11 @@ fn ser_level<S: serde::Serializer>(l: &Option<Level>, s: S) -> Result<S::Ok, S::
 
 impl Variant {
     pub fn new(mode: Mode) -> Variant {
-        Variant { mode, packet_size: 16, ray_order: RayOrder::default(), simd: None }
+        Variant { mode, packet_size: 16, ray_order: RayOrder::default(), simd: None, exact: false }
     }
 
-    /// "ranged", or "ranged 8x8 rowmajor avx2" when not the defaults.
+    /// "ranged", or "ranged 8x8 rowmajor avx2" when not the defaults
+    /// (" exact" for exact mode).
     pub fn label(&self) -> String {
         let mut s = self.mode.name().to_string();
         let d = Variant::new(self.mode);
@@ -126,6 +129,9 @@ impl Variant {
         }
         if let Some(l) = self.simd {
             s += &format!(" {}", l.name());
+        }
+        if self.exact {
+            s += " exact";
         }
         s
     }
@@ -137,6 +143,7 @@ impl Variant {
             packet_size: self.packet_size,
             ray_order: self.ray_order,
             simd: self.simd,
+            exact: false,
         }
     }
 }
@@ -253,21 +260,27 @@ fn split<'a, T>(out: &'a mut [T], b: &Batches) -> Vec<&'a mut [T]> {
 
 /// One pass over all batches on the current rayon pool; returns the time
 /// spent tracing (wall).
+/// Exact variants trace through `World::exact` (its f64 geometry is built
+/// by the first, untimed, pass).
 fn pass(world: &World, rival: Option<&dyn Rival>, t: Tracer, b: &Batches, answer: &mut Answer) -> f64 {
-    let accel = &world.accel;
+    let exact = matches!(t, Tracer::Raypack(v) if v.exact).then(|| world.exact());
+    let queries: &dyn RayQueries = match &exact {
+        Some(e) => e,
+        None => &world.accel,
+    };
     let start = Instant::now();
     match answer {
         Answer::Closest(hits) => {
             let parts = split(hits, b);
             parts.into_par_iter().zip(b.batches.par_iter()).for_each(|(h, &(s, e, tw))| match t {
-                Tracer::Raypack(v) => trace_closest_hinted(accel, v.mode, &v.hint(b.kind, tw), &b.rays[s..e], h, None),
+                Tracer::Raypack(v) => queries.closest(v.mode, &v.hint(b.kind, tw), &b.rays[s..e], h, None),
                 Tracer::Rival(m) => rival.expect("a rival mode needs the rival").closest(m, &b.rays[s..e], tw, h),
             });
         }
         Answer::Occluded(occ) => {
             let parts = split(occ, b);
             parts.into_par_iter().zip(b.batches.par_iter()).for_each(|(o, &(s, e, tw))| match t {
-                Tracer::Raypack(v) => trace_occluded_hinted(accel, v.mode, &v.hint(b.kind, tw), &b.rays[s..e], o, None),
+                Tracer::Raypack(v) => queries.occluded(v.mode, &v.hint(b.kind, tw), &b.rays[s..e], o, None),
                 Tracer::Rival(m) => rival.expect("a rival mode needs the rival").occluded(m, &b.rays[s..e], tw, o),
             });
         }
@@ -662,9 +675,15 @@ pub fn run(
             let mut times = vec![Vec::with_capacity(cfg.passes); n];
             let mut identical = vec![true; n];
             pool.install(|| {
-                // `single`'s warm-up gives the reference answers.
+                // `single`'s warm-up gives the reference answers (`single
+                // exact`'s for exact variants).
                 let mut reference = b.fresh();
                 pass(world, rival, tracers[0], b, &mut reference);
+                let exact_reference = tracers.iter().any(|t| matches!(t, Tracer::Raypack(v) if v.exact)).then(|| {
+                    let mut a = b.fresh();
+                    pass(world, rival, Tracer::Raypack(Variant { exact: true, ..single }), b, &mut a);
+                    a
+                });
                 let mut scratch = b.fresh();
                 for &t in &tracers[1..] {
                     pass(world, rival, t, b, &mut scratch);
@@ -677,8 +696,9 @@ pub fn run(
                 for p in 0..cfg.passes.max(1) {
                     for j in (0..n).map(|j| (j + p) % n) {
                         times[j].push(pass(world, rival, tracers[j], b, &mut scratch));
-                        if let Tracer::Raypack(_) = tracers[j] {
-                            identical[j] &= same_answer(&scratch, &reference);
+                        if let Tracer::Raypack(v) = tracers[j] {
+                            let expected = if v.exact { exact_reference.as_ref() } else { None };
+                            identical[j] &= same_answer(&scratch, expected.unwrap_or(&reference));
                         }
                     }
                 }

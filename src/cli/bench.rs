@@ -106,6 +106,10 @@ pub struct BenchArgs {
     /// world's) as the rival instead of Embree; combines with --versus-builder.
     #[arg(long, value_enum)]
     pub versus_tlas_builder: Option<TlasBuilder>,
+    /// Also time every variant in exact mode (rows "<mode> exact", passes
+    /// interleaved with the f32 rows; checked against `single exact`).
+    #[arg(long)]
+    pub exact: bool,
     /// SBVH spatial-split threshold (see `raypack stats --help`).
     #[arg(long, default_value_t = raypack::accel::build::DEFAULT_SPLIT_ALPHA, value_parser = super::parse_unit)]
     pub split_alpha: f32,
@@ -248,13 +252,17 @@ pub fn run(args: BenchArgs) -> Result<()> {
             if mode == Mode::Ranged {
                 for &packet_size in &sizes {
                     for &ray_order in &orders {
-                        cfg.variants.push(Variant { mode, packet_size, ray_order, simd });
+                        cfg.variants.push(Variant { mode, packet_size, ray_order, simd, exact: false });
                     }
                 }
             } else {
                 cfg.variants.push(Variant { simd, ..Variant::new(mode) });
             }
         }
+    }
+    if args.exact {
+        let exact: Vec<Variant> = cfg.variants.iter().map(|v| Variant { exact: true, ..*v }).collect();
+        cfg.variants.extend(exact);
     }
     let geometry_only = args.geometry_only || args.with_embree();
 

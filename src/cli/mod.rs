@@ -326,6 +326,10 @@ pub struct RenderOpts {
     /// must not change, only the time).
     #[arg(long)]
     pub no_skip: bool,
+    /// Exact mode: every hit and shadow test equals the f64 reference's
+    /// (the rays the f32 traversal doubts are traced again in f64).
+    #[arg(long)]
+    pub exact: bool,
 }
 
 impl RenderOpts {
@@ -361,6 +365,7 @@ impl RenderOpts {
             mirror_roughness_max: self.mirror_roughness_max,
             spawn_offset: self.spawn_offset.map_or(SpawnOffset::ErrorBound, SpawnOffset::Fixed),
             no_skip: self.no_skip,
+            exact: self.exact,
             ..RenderSettings::default()
         })
     }

@@ -7,11 +7,11 @@ use anyhow::{bail, Result};
 use clap::Args;
 use rayon::prelude::*;
 
-use raypack::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
-use raypack::accel::{Accel, Hit, Ray};
+use raypack::accel::traverse::TraceHint;
+use raypack::accel::{Hit, Ray};
 use raypack::bench::{self, Kind};
 use raypack::rayfile::{self, Query, RayFile};
-use raypack::render::{Mode, RayKind, World};
+use raypack::render::{with_queries, Mode, RayKind, RayQueries, World};
 
 use super::{CameraArgs, RenderOpts, SceneArgs};
 
@@ -88,36 +88,39 @@ pub fn run(args: RaycastArgs) -> Result<()> {
         let hint =
             TraceHint { packet_size: settings.packet_size, ray_order: settings.ray_order, ..TraceHint::default() };
         let mut times = Vec::with_capacity(args.reps);
-        match file.query {
-            Query::Closest => {
-                let mut hits = vec![Hit::MISS; file.rays.len()];
-                // One untimed warm-up pass, then the timed ones.
-                for rep in 0..=args.reps {
-                    let t = Instant::now();
-                    groups.closest(&world.accel, args.mode, &hint, &mut hits);
-                    if rep > 0 {
-                        times.push(t.elapsed().as_secs_f64());
+        // --exact: through exact mode (its f64 geometry is built before timing).
+        with_queries(&world, &settings, |queries| -> Result<()> {
+            match file.query {
+                Query::Closest => {
+                    let mut hits = vec![Hit::MISS; file.rays.len()];
+                    // One untimed warm-up pass, then the timed ones.
+                    for rep in 0..=args.reps {
+                        let t = Instant::now();
+                        groups.closest(queries, args.mode, &hint, &mut hits);
+                        if rep > 0 {
+                            times.push(t.elapsed().as_secs_f64());
+                        }
                     }
+                    rayfile::write_hits(hits_out, &groups.unsort(&hits))?;
+                    let n = hits.iter().filter(|h| h.is_hit()).count();
+                    report(&file, &times, args.mode, &format!("{n} hits"));
                 }
-                rayfile::write_hits(hits_out, &groups.unsort(&hits))?;
-                let n = hits.iter().filter(|h| h.is_hit()).count();
-                report(&file, &times, args.mode, &format!("{n} hits"));
-            }
-            Query::Occluded => {
-                let mut occ = vec![false; file.rays.len()];
-                for rep in 0..=args.reps {
-                    let t = Instant::now();
-                    groups.occluded(&world.accel, args.mode, &hint, &mut occ);
-                    if rep > 0 {
-                        times.push(t.elapsed().as_secs_f64());
+                Query::Occluded => {
+                    let mut occ = vec![false; file.rays.len()];
+                    for rep in 0..=args.reps {
+                        let t = Instant::now();
+                        groups.occluded(queries, args.mode, &hint, &mut occ);
+                        if rep > 0 {
+                            times.push(t.elapsed().as_secs_f64());
+                        }
                     }
+                    rayfile::write_occlusion(hits_out, &groups.unsort(&occ))?;
+                    let n = occ.iter().filter(|&&o| o).count();
+                    report(&file, &times, args.mode, &format!("{n} occluded"));
                 }
-                rayfile::write_occlusion(hits_out, &groups.unsort(&occ))?;
-                let n = occ.iter().filter(|&&o| o).count();
-                report(&file, &times, args.mode, &format!("{n} occluded"));
             }
-        }
-        Ok(())
+            Ok(())
+        })
     })
 }
 
@@ -196,16 +199,16 @@ impl TileGroups {
     }
 
     /// Closest hits; the kind of rays is not known (`auto` looks at them).
-    fn closest(&self, accel: &Accel, mode: Mode, hint: &TraceHint, hits: &mut [Hit]) {
+    fn closest(&self, queries: &dyn RayQueries, mode: Mode, hint: &TraceHint, hits: &mut [Hit]) {
         self.segments(hits)
             .into_par_iter()
-            .for_each(|(h, r, tw)| trace_closest_hinted(accel, mode, &hint.tile(tw as usize), r, h, None));
+            .for_each(|(h, r, tw)| queries.closest(mode, &hint.tile(tw as usize), r, h, None));
     }
 
     /// Occlusion queries: shadow rays.
-    fn occluded(&self, accel: &Accel, mode: Mode, hint: &TraceHint, occ: &mut [bool]) {
+    fn occluded(&self, queries: &dyn RayQueries, mode: Mode, hint: &TraceHint, occ: &mut [bool]) {
         let hint = TraceHint { kind: Some(RayKind::Shadow), ..*hint };
-        self.segments(occ).into_par_iter().for_each(|(o, r, _)| trace_occluded_hinted(accel, mode, &hint, r, o, None));
+        self.segments(occ).into_par_iter().for_each(|(o, r, _)| queries.occluded(mode, &hint, r, o, None));
     }
 
     /// Results back in file order.

@@ -56,9 +56,11 @@ pub fn run(args: RenderArgs) -> Result<()> {
         }
         let scene = world.scene.clone();
         let reference = args.reference.then(|| Reference::new(&scene, true));
-        let queries: &dyn RayQueries = match &reference {
-            Some(r) => r,
-            None => &world.accel,
+        let exact = (settings.exact && reference.is_none()).then(|| world.exact());
+        let queries: &dyn RayQueries = match (&reference, &exact) {
+            (Some(r), _) => r,
+            (None, Some(e)) => e,
+            (None, None) => &world.accel,
         };
         // A bar for long jobs: supersampled, repeated or reference frames.
         let passes = (args.samples * args.repeat) as u64;

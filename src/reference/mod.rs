@@ -26,6 +26,7 @@ pub mod bvh;
 pub mod intersect;
 pub mod render;
 
+use std::borrow::Cow;
 use std::cell::Cell;
 use std::ops::ControlFlow;
 
@@ -352,6 +353,15 @@ fn corners(b: &Box64) -> [DVec3; 8] {
 /// Exact f64 ray queries against a scene.
 pub struct Reference<'a> {
     scene: &'a Scene,
+    geometry: Cow<'a, Geometry>,
+    alpha: bool,
+}
+
+/// The f64 copy of a scene's geometry and its BVHs: what [`Reference::new`]
+/// builds, kept apart so a long-lived owner (the viewer's exact mode) can
+/// build it once and lend it to [`Reference::with_geometry`].
+#[derive(Clone, Debug)]
+pub struct Geometry {
     /// Non-degenerate triangles per mesh.
     meshes: Vec<Vec<RefTri>>,
     /// A BVH over each mesh's `meshes` entry, and its box's magnitude.
@@ -360,7 +370,6 @@ pub struct Reference<'a> {
     instances: Vec<RefInstance>,
     /// A BVH over `instances` (world boxes), and the world's magnitude.
     instance_bvh: (Bvh64, f64),
-    alpha: bool,
 }
 
 /// Which search a query runs.
@@ -370,10 +379,9 @@ enum Search {
     Brute,
 }
 
-impl<'a> Reference<'a> {
-    /// The reference for `scene`; `alpha`: run the alpha test of masked
-    /// and blended materials (as the renderer does), else all is opaque.
-    pub fn new(scene: &'a Scene, alpha: bool) -> Reference<'a> {
+impl Geometry {
+    /// The f64 geometry of `scene`, with its BVHs.
+    pub fn new(scene: &Scene) -> Geometry {
         let meshes: Vec<Vec<RefTri>> = scene
             .meshes
             .iter()
@@ -407,7 +415,21 @@ impl<'a> Reference<'a> {
         let boxes: Vec<Box64> = instances.iter().map(|i| i.world_box).collect();
         let world = boxes.iter().fold(Box64::EMPTY, |a, b| a.union(*b));
         let instance_bvh = (Bvh64::build(&boxes), if world.is_empty() { 0.0 } else { world.magnitude() });
-        Reference { scene, meshes, mesh_bvhs, instances, instance_bvh, alpha }
+        Geometry { meshes, mesh_bvhs, instances, instance_bvh }
+    }
+}
+
+impl<'a> Reference<'a> {
+    /// The reference for `scene`; `alpha`: run the alpha test of masked
+    /// and blended materials (as the renderer does), else all is opaque.
+    pub fn new(scene: &'a Scene, alpha: bool) -> Reference<'a> {
+        Reference { scene, geometry: Cow::Owned(Geometry::new(scene)), alpha }
+    }
+
+    /// The reference for `scene` with its geometry built already
+    /// (`Geometry::new(scene)`, of this very scene).
+    pub fn with_geometry(scene: &'a Scene, geometry: &'a Geometry, alpha: bool) -> Reference<'a> {
+        Reference { scene, geometry: Cow::Borrowed(geometry), alpha }
     }
 
     /// Calls `visit` with every (instance, triangle, candidate) the search
@@ -422,8 +444,8 @@ impl<'a> Reference<'a> {
     ) {
         let mut instance = |inst: &RefInstance| -> ControlFlow<()> {
             let (local, err) = inst.to_object(r);
-            let tris = &self.meshes[inst.mesh as usize];
-            let (tree, magnitude) = &self.mesh_bvhs[inst.mesh as usize];
+            let tris = &self.geometry.meshes[inst.mesh as usize];
+            let (tree, magnitude) = &self.geometry.mesh_bvhs[inst.mesh as usize];
             let grow = bvh::margin(local.origin, *magnitude);
             // Only where the ray meets the triangle's grown box: see `bvh`
             // on why that loses nothing.
@@ -455,29 +477,29 @@ impl<'a> Reference<'a> {
         };
         match how {
             Search::Brute => {
-                let _ = self.instances.iter().try_for_each(instance);
+                let _ = self.geometry.instances.iter().try_for_each(instance);
             }
             Search::Bvh => {
-                let (tree, magnitude) = &self.instance_bvh;
+                let (tree, magnitude) = &self.geometry.instance_bvh;
                 let grow = bvh::margin(r.origin, *magnitude);
-                tree.walk(r, grow, || limit.get(), |i| instance(&self.instances[i as usize]));
+                tree.walk(r, grow, || limit.get(), |i| instance(&self.geometry.instances[i as usize]));
             }
         }
     }
 
     /// Indices of the instances a ray can hit.
     pub fn traced_instances(&self) -> Vec<u32> {
-        self.instances.iter().map(|i| i.index).collect()
+        self.geometry.instances.iter().map(|i| i.index).collect()
     }
 
     /// Triangles one ray is tested against.
     pub fn triangle_count(&self) -> usize {
-        self.instances.iter().map(|i| self.meshes[i.mesh as usize].len()).sum()
+        self.geometry.instances.iter().map(|i| self.geometry.meshes[i.mesh as usize].len()).sum()
     }
 
     /// Primitive ids of the non-degenerate triangles of mesh `m`.
     pub fn mesh_primitives(&self, m: usize) -> impl Iterator<Item = u32> + '_ {
-        self.meshes[m].iter().map(|t| t.primitive)
+        self.geometry.meshes[m].iter().map(|t| t.primitive)
     }
 
     /// The exact closest hit in [tmin, tmax], with its doubts.

@@ -16,11 +16,14 @@ pub mod stats;
 pub mod tile_cull;
 pub mod tiles;
 
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use glam::Affine3A;
 
 use crate::accel::{Accel, BuildSettings};
+use crate::exact::Exact;
+use crate::reference::Geometry;
 use crate::scene::Scene;
 
 pub use cone::Cone;
@@ -29,7 +32,7 @@ pub use plan::RenderPlan;
 pub use samples::render_samples;
 pub use settings::{DebugView, Mode, Modes, RayKind, RayOrder, RenderSettings, SpawnOffset};
 pub use stats::{Breakdown, RenderStats};
-pub use tiles::{render, render_cancellable, render_with, RayQueries};
+pub use tiles::{render, render_cancellable, render_with, with_queries, RayQueries};
 
 /// A scene ready to render: the scene and its two-level BVH.
 pub struct World {
@@ -39,6 +42,8 @@ pub struct World {
     pub build_time: Duration,
     /// Per-instance terms of the spawn-offset error bound (shade::position_error).
     pub instance_errors: Vec<shade::InstanceError>,
+    /// Exact mode's f64 copy of the scene, built on first use (`World::exact`).
+    exact_geometry: OnceLock<Geometry>,
 }
 
 impl World {
@@ -48,7 +53,18 @@ impl World {
         let accel = Accel::build(&scene, build);
         let build_time = start.elapsed();
         let instance_errors = accel.instances.iter().map(shade::InstanceError::new).collect();
-        World { scene, accel, build_time, instance_errors }
+        World { scene, accel, build_time, instance_errors, exact_geometry: OnceLock::new() }
+    }
+
+    /// Exact-mode ray queries on this world; the first call builds the f64
+    /// reference geometry (seconds on large scenes), later ones reuse it.
+    pub fn exact(&self) -> Exact<'_> {
+        Exact::with_geometry(self, self.exact_geometry.get_or_init(|| Geometry::new(&self.scene)))
+    }
+
+    /// Whether `exact` is ready without building anything.
+    pub fn exact_ready(&self) -> bool {
+        self.exact_geometry.get().is_some()
     }
 
     /// Poses the world at time `t` (seconds) of animation `clip` (see

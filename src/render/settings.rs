@@ -82,6 +82,9 @@ pub struct RenderSettings {
     /// cannot use it (reflection/refraction bounces without mirrors or
     /// glass), to show that skipping changes time, not the image.
     pub no_skip: bool,
+    /// Exact mode (`crate::exact`): every hit and shadow test equals the f64
+    /// reference's; the rays the traversal doubts are traced again in f64.
+    pub exact: bool,
 }
 
 impl Default for RenderSettings {
@@ -103,6 +106,7 @@ impl Default for RenderSettings {
             jitter: [0.0, 0.0],
             spawn_offset: SpawnOffset::ErrorBound,
             no_skip: false,
+            exact: false,
         }
     }
 }

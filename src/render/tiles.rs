@@ -60,9 +60,20 @@ impl RayQueries for Accel {
 }
 
 /// Renders one frame into `frame` (resized to the settings) on the current
-/// rayon pool.
+/// rayon pool, with the world's traversal (exact mode's when
+/// `settings.exact`: see `World::exact`).
 pub fn render(world: &World, camera: &Camera, settings: &RenderSettings, frame: &mut Frame) -> RenderStats {
-    render_recording(world, camera, settings, frame, None, None, &world.accel)
+    with_queries(world, settings, |q| render_recording(world, camera, settings, frame, None, None, q))
+}
+
+/// Calls `f` with the world's ray queries for `settings`: its traversal, or
+/// exact mode's.
+pub fn with_queries<T>(world: &World, settings: &RenderSettings, f: impl FnOnce(&dyn RayQueries) -> T) -> T {
+    if settings.exact {
+        f(&world.exact())
+    } else {
+        f(&world.accel)
+    }
 }
 
 /// Like [`render`], with every ray query answered by `queries`.
@@ -87,7 +98,7 @@ pub fn render_cancellable(
     frame: &mut Frame,
     cancel: &AtomicBool,
 ) -> RenderStats {
-    render_recording(world, camera, settings, frame, None, Some(cancel), &world.accel)
+    with_queries(world, settings, |q| render_recording(world, camera, settings, frame, None, Some(cancel), q))
 }
 
 /// Rays of one kind as the renderer traced them, in tile order, with the
@@ -105,7 +116,9 @@ pub struct RaySet {
 pub fn record_rays(world: &World, camera: &Camera, settings: &RenderSettings, kind: RayKind) -> RaySet {
     let sink = Mutex::new(Vec::new());
     let mut frame = Frame::new(settings.width, settings.height);
-    render_recording(world, camera, settings, &mut frame, Some((kind, &sink)), None, &world.accel);
+    with_queries(world, settings, |q| {
+        render_recording(world, camera, settings, &mut frame, Some((kind, &sink)), None, q)
+    });
     let mut tiles = sink.into_inner().unwrap_or_else(|e| e.into_inner());
     tiles.sort_by_key(|(tile, _, _)| *tile);
     let mut set = RaySet { width: settings.width, height: settings.height, ..Default::default() };

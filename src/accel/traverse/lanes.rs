@@ -19,7 +19,7 @@ use super::super::blas::Blas;
 use super::super::bvh::Node;
 use super::super::ray::Ray;
 use super::super::tlas::AccelInstance;
-use super::super::triangle::RayPre;
+use super::super::triangle::{EdgeError, RayPre, T_DOUBT};
 use super::{alpha_passes, pad_up, SLAB_PAD};
 use crate::accel::Accel;
 use crate::simd::{Float, Mask, Simd};
@@ -81,6 +81,14 @@ pub struct Soa {
     pub grow_max: f32,
     /// Sum of the directions of the lanes filled (child ordering, frustum axis).
     pub dir_sum: Vec3,
+    /// Exact mode: the triangle tests report doubtful answers, with each
+    /// lane's [`EdgeError`] (`edge_rel`, `edge_abs`). Set before filling.
+    pub exact: bool,
+    pub edge_rel: Vec<f32>,
+    pub edge_abs: Vec<f32>,
+    /// The lanes hold world-space rays (`fill_world`, or an identity
+    /// instance): exact mode can settle a doubtful test in f64 on the spot.
+    pub world_space: bool,
 }
 
 impl Soa {
@@ -111,6 +119,8 @@ impl Soa {
             &mut self.grow,
             &mut self.slack,
             &mut self.kzf,
+            &mut self.edge_rel,
+            &mut self.edge_abs,
         ] {
             v.clear();
             v.resize(cap, 0.0);
@@ -153,6 +163,7 @@ impl Soa {
         let tlas = accel.lone_instance.is_none();
         let n = order.map_or(rays.len(), <[u32]>::len);
         self.resize(n, lanes);
+        self.world_space = true;
         let groups = self.gperm.len();
         alive.clear();
         alive.resize(groups, 0);
@@ -183,6 +194,9 @@ impl Soa {
                 }
                 self.slack[i] = slack;
                 self.tmin_box[i] = ray.tmin - slack;
+                if self.exact {
+                    (self.edge_rel[i], self.edge_abs[i]) = (EdgeError::WORLD.rel, EdgeError::WORLD.abs);
+                }
             }
             alive[g] = bits;
             let o = [s.load(&f[0]), s.load(&f[1]), s.load(&f[2])];
@@ -201,6 +215,8 @@ impl Soa {
         if self.n != world.n || self.lanes != S::LANES || self.ox.len() != world.ox.len() {
             self.resize(world.n, S::LANES);
         }
+        self.exact = world.exact;
+        self.world_space = inst.identity;
         let m = &inst.world_to_object;
         let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
         for g in g0..=g1 {
@@ -217,6 +233,9 @@ impl Soa {
             precompute(s, self, g, o, d, tmin, tmax, act[g]);
             s.load(&world.slack[b..]).store(&mut self.slack[b..]);
             s.load(&world.tmin_box[b..]).store(&mut self.tmin_box[b..]);
+            if self.exact {
+                for_bits(act[g], |k| self.set_edge_error(inst, world, b + k, b + k));
+            }
         }
         // The sum of the transformed directions (the map is linear).
         self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
@@ -228,6 +247,8 @@ impl Soa {
     pub fn fill_gathered<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, lanes: &[u32]) {
         let n = lanes.len();
         self.resize(n, S::LANES);
+        self.exact = world.exact;
+        self.world_space = inst.identity;
         let m = &inst.world_to_object;
         let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
         for g in 0..n.div_ceil(S::LANES) {
@@ -250,8 +271,19 @@ impl Soa {
             precompute(s, self, g, o, d, tmin, tmax, act);
             slack.store(&mut self.slack[b..]);
             tmin_box.store(&mut self.tmin_box[b..]);
+            if self.exact {
+                for (k, &i) in lanes[b..b + cnt].iter().enumerate() {
+                    self.set_edge_error(inst, world, b + k, i as usize);
+                }
+            }
         }
         self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
+    }
+
+    /// Exact mode: lane `i`'s [`EdgeError`] in `inst`'s space, for world lane `w`.
+    fn set_edge_error(&mut self, inst: &AccelInstance, world: &Soa, i: usize, w: usize) {
+        let e = EdgeError::object(inst, Vec3::new(world.ox[w], world.oy[w], world.oz[w]));
+        (self.edge_rel[i], self.edge_abs[i]) = (e.rel, e.abs);
     }
 
     /// The scalar constants of lane `i` (for scalar fallbacks).
@@ -271,6 +303,7 @@ impl Soa {
             sy: self.sy[i],
             sz: self.sz[i],
             robust: !inv_dir.is_finite(),
+            edge: self.exact.then(|| EdgeError { rel: self.edge_rel[i], abs: self.edge_abs[i] }),
         }
     }
 }
@@ -357,6 +390,9 @@ pub struct Hits {
     pub inst: Vec<u32>,
     pub prim: Vec<u32>,
     pub occluded: Vec<bool>,
+    /// Exact mode: the lane met a triangle whose answer rounding could
+    /// have decided (see `triangle::EdgeError`).
+    pub uncertain: Vec<bool>,
     /// Per-lane work, when asked for.
     pub nodes: Vec<u32>,
     pub tris: Vec<u32>,
@@ -375,8 +411,10 @@ impl Hits {
             v.clear();
             v.resize(cap, u32::MAX);
         }
-        self.occluded.clear();
-        self.occluded.resize(cap, false);
+        for v in [&mut self.occluded, &mut self.uncertain] {
+            v.clear();
+            v.resize(cap, false);
+        }
         if self.track {
             for v in [&mut self.nodes, &mut self.tris] {
                 v.clear();
@@ -394,6 +432,7 @@ impl Hits {
             self.inst.resize(cap, u32::MAX);
             self.prim.resize(cap, u32::MAX);
             self.occluded.resize(cap, false);
+            self.uncertain.resize(cap, false);
         }
         if self.track && self.nodes.len() < cap {
             self.nodes.resize(cap, 0);
@@ -570,6 +609,8 @@ struct GroupRay<F> {
     sy: F,
     sz: F,
     tmin: F,
+    /// Exact mode: the lanes' `EdgeError` (rel, abs).
+    edge: Option<[F; 2]>,
 }
 
 impl<F: Float> GroupRay<F> {
@@ -583,6 +624,7 @@ impl<F: Float> GroupRay<F> {
             sy: s.load(&r.sy[b..]),
             sz: s.load(&r.sz[b..]),
             tmin: s.load(&r.tmin[b..]),
+            edge: r.exact.then(|| [s.load(&r.edge_rel[b..]), s.load(&r.edge_abs[b..])]),
         }
     }
 }
@@ -614,6 +656,41 @@ impl<S: Simd> Pick<S> for Mixed<S::M> {
     }
 }
 
+/// Exact mode's findings of one `woop_sheared` call.
+pub struct Doubt<F> {
+    /// Lanes whose answer rounding could have decided.
+    pub lanes: u32,
+    /// Per lane: the bound on t's error (lanes inside their edges).
+    pub t_err: F,
+}
+
+impl<F: Float> Doubt<F> {
+    #[inline(always)]
+    pub fn new<S: Simd<F = F>>(s: S) -> Doubt<F> {
+        Doubt { lanes: 0, t_err: s.splat(0.0) }
+    }
+}
+
+/// Exact mode: the lanes of group `b..` (rays) whose doubtful test of
+/// triangle `tri` (`doubt`, f32 hits `hit`, interval up to `tmax`) the f64
+/// test does not settle (`crate::exact::settles`; every doubt in object space).
+#[cold]
+#[inline(never)]
+fn unsettled(r: &Soa, b: usize, doubt: u32, hit: u32, tmax: &[f32; 16], tri: &[Vec3; 3]) -> u32 {
+    if !r.world_space {
+        return doubt;
+    }
+    let mut out = 0;
+    for_bits(doubt, |k| {
+        let i = b + k;
+        let (o, d) = (Vec3::new(r.ox[i], r.oy[i], r.oz[i]), Vec3::new(r.dx[i], r.dy[i], r.dz[i]));
+        if !crate::exact::settles(o, d, r.tmin[i], tmax[k], tri, hit & (1 << k) != 0) {
+            out |= 1 << k;
+        }
+    });
+    out
+}
+
 /// Lanes hit in the interval, and their t, u, v.
 pub(crate) type Candidates<S> = (<S as Simd>::M, <S as Simd>::F, <S as Simd>::F, <S as Simd>::F);
 
@@ -628,6 +705,7 @@ fn woop<S: Simd, P: Pick<S>>(
     tri: &[Vec3; 3],
     tmax: S::F,
     active: S::M,
+    doubt: &mut Doubt<S::F>,
 ) -> Option<Candidates<S>> {
     let (a0, a1, a2) = p.pick(s, &tri[0]);
     let (b0, b1, b2) = p.pick(s, &tri[1]);
@@ -637,7 +715,7 @@ fn woop<S: Simd, P: Pick<S>>(
         [b0 - r.okx, b1 - r.oky, b2 - r.okz],
         [c0 - r.okx, c1 - r.oky, c2 - r.okz],
     ];
-    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, tmax, active)
+    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, tmax, active, r.edge, doubt)
 }
 
 /// The watertight test on the three vertices relative to the ray origin,
@@ -646,7 +724,13 @@ fn woop<S: Simd, P: Pick<S>>(
 /// edge functions agree in sign. Per lane exactly the operations of
 /// `triangle::intersect`, in its order, whatever a lane holds (a ray of a
 /// packet or a triangle of a leaf).
+///
+/// Exact mode (`edge`: the lanes' `EdgeError` rel and abs): sets the bits
+/// of `doubt.lanes` for the active lanes whose answer rounding could have
+/// decided, by the checks of `EdgeError::near_edge` and `near_interval`,
+/// lane by lane, and stores the lanes' t error bound in `doubt.t_err`.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn woop_sheared<S: Simd>(
     s: S,
     rel: [[S::F; 3]; 3],
@@ -654,6 +738,8 @@ pub(crate) fn woop_sheared<S: Simd>(
     tmin: S::F,
     tmax: S::F,
     active: S::M,
+    edge: Option<[S::F; 2]>,
+    doubt: &mut Doubt<S::F>,
 ) -> Option<Candidates<S>> {
     let [a, b, c] = rel;
     let ax = a[0] - sx * a[2];
@@ -673,6 +759,14 @@ pub(crate) fn woop_sheared<S: Simd>(
         edges_f64(z.bits(), &e, &mut ua, &mut va, &mut wa);
         (u, v, w) = (s.load(&ua), s.load(&va), s.load(&wa));
     }
+    // Exact mode: `EdgeError::near_edge` per lane.
+    let bound = edge.map(|[er, ea]| {
+        let m = ax.abs().max(ay.abs()).max(bx.abs()).max(by.abs()).max(cx.abs()).max(cy.abs());
+        let zm = a[2].abs().max(b[2].abs()).max(c[2].abs());
+        let bound = m * (er * (m + zm) + ea);
+        doubt.lanes |= active.and_not(u.abs().min(v.abs()).min(w.abs()).gt(bound)).bits();
+        (bound, ea)
+    });
     let neg = u.lt(zero) | v.lt(zero) | w.lt(zero);
     let pos = u.gt(zero) | v.gt(zero) | w.gt(zero);
     let inside = active.and_not(neg & pos);
@@ -686,7 +780,18 @@ pub(crate) fn woop_sheared<S: Simd>(
     let t_scaled = u * az + v * bz + w * cz;
     let inv_det = s.splat(1.0) / det;
     let t = t_scaled * inv_det;
-    let ok = inside.and_not(det.eq(zero)) & t.ge(tmin) & t.le(tmax);
+    let solid = inside.and_not(det.eq(zero));
+    if let Some((bound, ea)) = bound {
+        // `EdgeError::near_interval` per lane.
+        let depth = az.abs().max(bz.abs()).max(cz.abs());
+        let spread = az.max(bz).max(cz) - az.min(bz).min(cz);
+        let err = s.splat(T_DOUBT) * depth + s.splat(3.0) * bound / det.abs() * spread + ea * sz.abs();
+        let near_tmin = (t - tmin).abs().gt(err);
+        let near_tmax = (t - tmax).abs().gt(s.splat(2.0) * err);
+        doubt.lanes |= (solid.and_not(near_tmin) | solid.and_not(near_tmax)).bits();
+        doubt.t_err = err;
+    }
+    let ok = solid & t.ge(tmin) & t.le(tmax);
     Some((ok, t, v * inv_det, w * inv_det))
 }
 
@@ -733,11 +838,11 @@ pub fn leaf_closest<S: Simd>(
         MIXED => {
             let pb = &r.perm_bits[g];
             let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
-            leaf_closest_with(s, &p, &ray, b, act, accel, blas, inst, first, count, h)
+            leaf_closest_with(s, &p, r, &ray, b, act, accel, blas, inst, first, count, h)
         }
         id => {
             let (kx, ky, kz) = PERMS[id as usize];
-            leaf_closest_with(s, &Uniform(kx, ky, kz), &ray, b, act, accel, blas, inst, first, count, h)
+            leaf_closest_with(s, &Uniform(kx, ky, kz), r, &ray, b, act, accel, blas, inst, first, count, h)
         }
     };
     h.count_tris(g, S::LANES, active, count as u32);
@@ -748,6 +853,7 @@ pub fn leaf_closest<S: Simd>(
 fn leaf_closest_with<S: Simd, P: Pick<S>>(
     s: S,
     p: &P,
+    r: &Soa,
     ray: &GroupRay<S::F>,
     b: usize,
     act: S::M,
@@ -763,8 +869,15 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
     let mut v = s.load(&h.v[b..]);
     let mut changed = 0u32;
     let alpha = !blas.alpha_index.is_empty();
+    let mut uncertain = 0u32;
     for i in first..first + count {
-        let Some((ok, tt, uu, vv)) = woop(s, p, ray, &blas.triangles[i], t, act) else { continue };
+        let mut doubt = Doubt::new(s);
+        let cand = woop(s, p, ray, &blas.triangles[i], t, act, &mut doubt);
+        if doubt.lanes != 0 {
+            let hit = cand.map_or(0, |c| c.0.bits());
+            uncertain |= unsettled(r, b, doubt.lanes, hit, &t.to_array(), &blas.triangles[i]);
+        }
+        let Some((ok, tt, uu, vv)) = cand else { continue };
         if !ok.any() {
             continue;
         }
@@ -801,6 +914,7 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
         });
         changed |= win;
     }
+    for_bits(uncertain, |k| h.uncertain[b + k] = true);
     if changed != 0 {
         t.store(&mut h.t[b..]);
         u.store(&mut h.u[b..]);
@@ -829,19 +943,21 @@ pub fn leaf_any<S: Simd>(
     let b = g * S::LANES;
     let ray = GroupRay::load(s, r, b);
     let tmax = s.load(&r.tmax[b..]);
+    let mut uncertain = 0u32;
     let found = match r.gperm[g] {
         MIXED => {
             let pb = &r.perm_bits[g];
             let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
-            leaf_any_with(s, &p, &ray, tmax, active, accel, blas, first, count)
+            leaf_any_with(s, &p, r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
         }
         id => {
             let (kx, ky, kz) = PERMS[id as usize];
-            leaf_any_with(s, &Uniform(kx, ky, kz), &ray, tmax, active, accel, blas, first, count)
+            leaf_any_with(s, &Uniform(kx, ky, kz), r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
         }
     };
     h.count_tris(g, S::LANES, active, count as u32);
     for_bits(found, |k| h.occluded[b + k] = true);
+    for_bits(uncertain, |k| h.uncertain[b + k] = true);
     found
 }
 
@@ -849,6 +965,8 @@ pub fn leaf_any<S: Simd>(
 fn leaf_any_with<S: Simd, P: Pick<S>>(
     s: S,
     p: &P,
+    r: &Soa,
+    b: usize,
     ray: &GroupRay<S::F>,
     tmax: S::F,
     mut active: u32,
@@ -856,11 +974,18 @@ fn leaf_any_with<S: Simd, P: Pick<S>>(
     blas: &Blas,
     first: usize,
     count: usize,
+    uncertain: &mut u32,
 ) -> u32 {
     let mut found = 0u32;
     let alpha = !blas.alpha_index.is_empty();
     for i in first..first + count {
-        let Some((ok, _, uu, vv)) = woop(s, p, ray, &blas.triangles[i], tmax, s.mask(active)) else { continue };
+        let mut doubt = Doubt::new(s);
+        let cand = woop(s, p, ray, &blas.triangles[i], tmax, s.mask(active), &mut doubt);
+        if doubt.lanes != 0 {
+            let hit = cand.map_or(0, |c| c.0.bits());
+            *uncertain |= unsettled(r, b, doubt.lanes, hit, &tmax.to_array(), &blas.triangles[i]);
+        }
+        let Some((ok, _, uu, vv)) = cand else { continue };
         let mut hit = ok.bits();
         if hit == 0 {
             continue;

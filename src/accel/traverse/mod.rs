@@ -145,11 +145,22 @@ pub struct TraceHint {
     pub ray_order: RayOrder,
     /// SIMD instruction set (None: the best this CPU has, see `Level::best`).
     pub simd: Option<Level>,
+    /// Exact mode: the triangle tests report the rays whose answer rounding
+    /// could have decided (`RayCost::uncertain`, in the costs when asked
+    /// for); the hits are the same. `crate::exact` re-evaluates those rays.
+    pub exact: bool,
 }
 
 impl Default for TraceHint {
     fn default() -> Self {
-        TraceHint { kind: None, tile_width: 0, packet_size: 16, ray_order: RayOrder::default(), simd: None }
+        TraceHint {
+            kind: None,
+            tile_width: 0,
+            packet_size: 16,
+            ray_order: RayOrder::default(),
+            simd: None,
+            exact: false,
+        }
     }
 }
 
@@ -248,7 +259,7 @@ pub fn trace_closest_hinted(
         assert_eq!(c.len(), rays.len());
     }
     match mode {
-        Mode::Single => single::closest_batch(accel, hint.level(), rays, hits, costs),
+        Mode::Single => single::closest_batch(accel, hint.level(), hint.exact, rays, hits, costs),
         Mode::Packet4 => packet4::closest_batch(accel, hint, rays, hits, costs),
         Mode::Ranged => ranged::closest_batch(accel, hint, rays, hits, costs),
         Mode::Partition => partition::closest_batch(accel, hint, rays, hits, costs),
@@ -273,7 +284,7 @@ pub fn trace_occluded_hinted(
         assert_eq!(c.len(), rays.len());
     }
     match mode {
-        Mode::Single => single::occluded_batch(accel, hint.level(), rays, occluded, costs),
+        Mode::Single => single::occluded_batch(accel, hint.level(), hint.exact, rays, occluded, costs),
         Mode::Packet4 => packet4::occluded_batch(accel, hint, rays, occluded, costs),
         Mode::Ranged => ranged::occluded_batch(accel, hint, rays, occluded, costs),
         Mode::Partition => partition::occluded_batch(accel, hint, rays, occluded, costs),

@@ -58,6 +58,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some();
+        sc.world.exact = hint.exact;
         dispatch(level(hint), Batch { accel, hint, rays, sc, occlusion: false });
         let h = &sc.hits;
         let mut costs = costs;
@@ -72,7 +73,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
                 Hit::MISS
             };
             if let Some(c) = costs.as_deref_mut() {
-                c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane] };
+                c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
             }
         }
     })
@@ -83,6 +84,7 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some();
+        sc.world.exact = hint.exact;
         dispatch(level(hint), Batch { accel, hint, rays, sc, occlusion: true });
         let h = &sc.hits;
         let mut costs = costs;
@@ -92,7 +94,8 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
             }
             out[ri as usize] = h.occluded[lane];
             if let Some(c) = costs.as_deref_mut() {
-                c[ri as usize] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane] };
+                c[ri as usize] =
+                    RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
             }
         }
     })
@@ -217,6 +220,7 @@ impl Packets<'_> {
             (h.t[i], h.inst[i], h.prim[i], h.u[i], h.v[i]) = (hit.t, hit.instance, hit.primitive, hit.u, hit.v);
             h.tcull[i] = super::pad_up(hit.t);
         }
+        h.uncertain[i] |= cost.uncertain;
         if h.track {
             h.nodes[i] += cost.nodes;
             h.tris[i] += cost.triangles;

@@ -21,10 +21,11 @@ use std::cell::RefCell;
 
 use super::super::build::MAX_DEPTH;
 use super::super::bvh::Node;
-use super::super::triangle::intersect;
+use super::super::triangle::intersect_doubting;
 use super::lanes::{near_first, slab_gather, Hits, Soa, MAX_LANES};
 use super::{alpha_passes, pad_up, TraceHint};
 use crate::accel::{Accel, Hit, Ray, RayCost};
+use crate::exact::settles;
 use crate::simd::{dispatch, Kernel, Mask, Simd};
 
 /// Rays partition-traversed together at most (longer batches are cut).
@@ -56,6 +57,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
         SCRATCH.with(|sc| {
             let sc = &mut *sc.borrow_mut();
             sc.hits.track = c.is_some();
+            sc.world.exact = hint.exact;
             dispatch(hint.level(), Batch { accel, rays: r, sc, occlusion: false });
             let h = &sc.hits;
             for (i, o) in o.iter_mut().enumerate() {
@@ -67,7 +69,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
             }
             if let Some(c) = c {
                 for (i, c) in c.iter_mut().enumerate() {
-                    *c = RayCost { nodes: h.nodes[i], triangles: h.tris[i] };
+                    *c = RayCost { nodes: h.nodes[i], triangles: h.tris[i], uncertain: h.uncertain[i] };
                 }
             }
         });
@@ -82,11 +84,13 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
         SCRATCH.with(|sc| {
             let sc = &mut *sc.borrow_mut();
             sc.hits.track = c.is_some();
+            sc.world.exact = hint.exact;
             dispatch(hint.level(), Batch { accel, rays: r, sc, occlusion: true });
             o.copy_from_slice(&sc.hits.occluded[..r.len()]);
             if let Some(c) = c {
                 for (i, c) in c.iter_mut().enumerate() {
-                    *c = RayCost { nodes: sc.hits.nodes[i], triangles: sc.hits.tris[i] };
+                    let h = &sc.hits;
+                    *c = RayCost { nodes: h.nodes[i], triangles: h.tris[i], uncertain: h.uncertain[i] };
                 }
             }
         });
@@ -284,7 +288,8 @@ impl Walk<'_> {
         for (j, &i) in lanes.iter().enumerate() {
             let i = i as usize;
             (h.t[j], h.tcull[j], h.u[j], h.v[j]) = (self.hits.t[i], self.hits.tcull[i], self.hits.u[i], self.hits.v[i]);
-            (h.inst[j], h.prim[j], h.occluded[j]) = (self.hits.inst[i], self.hits.prim[i], false);
+            (h.inst[j], h.prim[j], h.occluded[j], h.uncertain[j]) =
+                (self.hits.inst[i], self.hits.prim[i], false, false);
             if h.track {
                 (h.nodes[j], h.tris[j]) = (0, 0);
             }
@@ -307,6 +312,7 @@ impl Walk<'_> {
                     (h.t[j], h.tcull[j], h.u[j], h.v[j]);
                 (self.hits.inst[i], self.hits.prim[i]) = (h.inst[j], h.prim[j]);
             }
+            self.hits.uncertain[i] |= h.uncertain[j];
             if h.track {
                 self.hits.nodes[i] += h.nodes[j];
                 self.hits.tris[i] += h.tris[j];
@@ -346,8 +352,17 @@ impl Walk<'_> {
                     }
                     for i in first..first + count {
                         let [a, b, cc] = blas.triangles[i];
+                        let tmax = if self.occlusion { pre.tmax } else { h.t[j] };
+                        let mut doubt = false;
+                        let found = intersect_doubting(&pre, a, b, cc, tmax, &mut doubt);
+                        if doubt
+                            && !(r.world_space
+                                && settles(pre.origin, pre.dir, pre.tmin, tmax, &[a, b, cc], found.is_some()))
+                        {
+                            h.uncertain[j] = true;
+                        }
                         if self.occlusion {
-                            if let Some(t) = intersect(&pre, a, b, cc, pre.tmax) {
+                            if let Some(t) = found {
                                 if alpha_passes(accel, blas, i, t.u, t.v) {
                                     h.occluded[j] = true;
                                     self.oalive[j / S::LANES] &= !(1 << (j % S::LANES));
@@ -355,7 +370,7 @@ impl Walk<'_> {
                                     break;
                                 }
                             }
-                        } else if let Some(t) = intersect(&pre, a, b, cc, h.t[j]) {
+                        } else if let Some(t) = found {
                             let prim = blas.primitive_ids[i];
                             let key = ((inst as u64) << 32) | prim as u64;
                             let old = ((h.inst[j] as u64) << 32) | h.prim[j] as u64;

@@ -61,6 +61,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some();
+        sc.world.exact = hint.exact;
         sc.order.build(rays, hint, hint.packet_rays());
         let mut costs = costs;
         for p in 0..sc.order.packets.len() {
@@ -76,7 +77,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
                     Hit::MISS
                 };
                 if let Some(c) = costs.as_deref_mut() {
-                    c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane] };
+                    c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
                 }
             }
         }
@@ -88,6 +89,7 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some();
+        sc.world.exact = hint.exact;
         sc.order.build(rays, hint, hint.packet_rays());
         let mut costs = costs;
         for p in 0..sc.order.packets.len() {
@@ -98,7 +100,8 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
                 let ri = ri as usize;
                 out[ri] = sc.hits.occluded[lane];
                 if let Some(c) = costs.as_deref_mut() {
-                    c[ri] = RayCost { nodes: sc.hits.nodes[lane], triangles: sc.hits.tris[lane] };
+                    let h = &sc.hits;
+                    c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
                 }
             }
         }

@@ -3,10 +3,11 @@
 //! one SIMD test of its eight child boxes (`walk8`), nearest child first.
 //! It is the reference every other mode is tested against.
 
+use super::lanes::Doubt;
 use super::tri8::{intersect_lanes, TriRay};
 use super::walk8::{walk_below, BoxRay, BoxTest, Visit};
 use super::{alpha_passes, pad_up};
-use crate::accel::triangle::RayPre;
+use crate::accel::triangle::{EdgeError, RayPre};
 use crate::accel::wide::ChildRef;
 use crate::accel::{Accel, Blas, Hit, Ray, RayCost};
 use crate::simd::{dispatch, Float, Kernel, Level, Mask, Simd};
@@ -20,33 +21,51 @@ fn level(asked: Level) -> Level {
 /// The closest hit of one ray, with the best SIMD level of this CPU.
 pub fn closest(accel: &Accel, ray: &Ray) -> (Hit, RayCost) {
     let mut out = [(Hit::MISS, RayCost::default())];
-    dispatch(level(Level::best()), Closest { accel, rays: std::slice::from_ref(ray), out: Out::Both(&mut out) });
+    let rays = std::slice::from_ref(ray);
+    dispatch(level(Level::best()), Closest { accel, rays, exact: false, out: Out::Both(&mut out) });
     out[0]
 }
 
 /// Whether anything blocks the ray in [tmin, tmax].
 pub fn occluded(accel: &Accel, ray: &Ray) -> (bool, RayCost) {
     let mut out = [(false, RayCost::default())];
-    dispatch(level(Level::best()), Occluded { accel, rays: std::slice::from_ref(ray), out: Out::Both(&mut out) });
+    let rays = std::slice::from_ref(ray);
+    dispatch(level(Level::best()), Occluded { accel, rays, exact: false, out: Out::Both(&mut out) });
     out[0]
 }
 
-/// Closest hits of a batch, with SIMD `level` (or the nearest it can run).
-pub fn closest_batch(accel: &Accel, level: Level, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
+/// Closest hits of a batch, with SIMD `level` (or the nearest it can run);
+/// `exact`: report doubtful rays in `costs` (`RayCost::uncertain`).
+pub fn closest_batch(
+    accel: &Accel,
+    level: Level,
+    exact: bool,
+    rays: &[Ray],
+    hits: &mut [Hit],
+    costs: Option<&mut [RayCost]>,
+) {
     let out = match costs {
         Some(costs) => Out::Split(hits, costs),
         None => Out::Only(hits),
     };
-    dispatch(self::level(level), Closest { accel, rays, out });
+    dispatch(self::level(level), Closest { accel, rays, exact, out });
 }
 
-/// Occlusion of a batch, with SIMD `level` (or the nearest it can run).
-pub fn occluded_batch(accel: &Accel, level: Level, rays: &[Ray], occluded: &mut [bool], costs: Option<&mut [RayCost]>) {
+/// Occlusion of a batch, with SIMD `level` (or the nearest it can run);
+/// `exact` as for [`closest_batch`].
+pub fn occluded_batch(
+    accel: &Accel,
+    level: Level,
+    exact: bool,
+    rays: &[Ray],
+    occluded: &mut [bool],
+    costs: Option<&mut [RayCost]>,
+) {
     let out = match costs {
         Some(costs) => Out::Split(occluded, costs),
         None => Out::Only(occluded),
     };
-    dispatch(self::level(level), Occluded { accel, rays, out });
+    dispatch(self::level(level), Occluded { accel, rays, exact, out });
 }
 
 /// Where a batch's results go.
@@ -70,6 +89,7 @@ impl<T> Out<'_, T> {
 struct Closest<'a> {
     accel: &'a Accel,
     rays: &'a [Ray],
+    exact: bool,
     out: Out<'a, Hit>,
 }
 
@@ -79,7 +99,7 @@ impl Kernel for Closest<'_> {
     fn run<S: Simd>(mut self, s: S) {
         for (i, ray) in self.rays.iter().enumerate() {
             let mut cost = RayCost::default();
-            let hit = closest_one(s, self.accel, ray, &mut cost);
+            let hit = closest_one(s, self.accel, ray, self.exact, &mut cost);
             self.out.set(i, hit, cost);
         }
     }
@@ -88,6 +108,7 @@ impl Kernel for Closest<'_> {
 struct Occluded<'a> {
     accel: &'a Accel,
     rays: &'a [Ray],
+    exact: bool,
     out: Out<'a, bool>,
 }
 
@@ -97,14 +118,14 @@ impl Kernel for Occluded<'_> {
     fn run<S: Simd>(mut self, s: S) {
         for (i, ray) in self.rays.iter().enumerate() {
             let mut cost = RayCost::default();
-            let found = occluded_one(s, self.accel, ray, &mut cost);
+            let found = occluded_one(s, self.accel, ray, self.exact, &mut cost);
             self.out.set(i, found, cost);
         }
     }
 }
 
 #[inline(always)]
-fn closest_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> Hit {
+fn closest_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, exact: bool, cost: &mut RayCost) -> Hit {
     if !ray.is_valid() {
         return Hit::MISS;
     }
@@ -112,7 +133,7 @@ fn closest_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> H
         s,
         accel,
         ray,
-        pre: RayPre::new(ray),
+        pre: world_pre(ray, exact),
         slack: 0.0,
         hit: Hit { t: ray.tmax, ..Hit::MISS },
         any: false,
@@ -127,14 +148,20 @@ fn closest_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> H
 }
 
 #[inline(always)]
-fn occluded_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> bool {
+fn occluded_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, exact: bool, cost: &mut RayCost) -> bool {
     if !ray.is_valid() {
         return false;
     }
-    let mut tlas =
-        Instances { s, accel, ray, pre: RayPre::new(ray), slack: 0.0, hit: Hit::MISS, any: true, found: false };
+    let pre = world_pre(ray, exact);
+    let mut tlas = Instances { s, accel, ray, pre, slack: 0.0, hit: Hit::MISS, any: true, found: false };
     tlas.run(cost);
     tlas.found
+}
+
+/// The world-space ray's constants, with exact mode's error model.
+#[inline(always)]
+fn world_pre(ray: &Ray, exact: bool) -> RayPre {
+    RayPre { edge: exact.then_some(EdgeError::WORLD), ..RayPre::new(ray) }
 }
 
 /// The TLAS level of one ray: its leaves are instances, each traced in its
@@ -144,7 +171,8 @@ struct Instances<'a, S: Simd> {
     s: S,
     accel: &'a Accel,
     ray: &'a Ray,
-    /// The world-space ray's constants (an identity instance reuses them).
+    /// The world-space ray's constants (an identity instance reuses them;
+    /// exact mode when `pre.edge` is set).
     pre: RayPre,
     slack: f32,
     /// Closest hit so far (closest queries).
@@ -191,7 +219,12 @@ impl<S: Simd> Instances<'_, S> {
     #[inline(always)]
     fn instance(&mut self, inst: u32, cost: &mut RayCost) -> bool {
         let a = &self.accel.instances[inst as usize];
-        let pre = if a.identity { self.pre } else { RayPre::new(&a.to_object(self.ray)) };
+        let pre = if a.identity {
+            self.pre
+        } else {
+            let edge = self.pre.edge.map(|_| EdgeError::object(a, self.ray.origin));
+            RayPre { edge, ..RayPre::new(&a.to_object(self.ray)) }
+        };
         let Some((root, _)) = self.accel.blases[a.blas as usize].wide.root else { return false };
         self.found = blas_below(self.s, self.accel, inst, &pre, self.slack, root, &mut self.hit, self.any, cost);
         self.found
@@ -217,8 +250,20 @@ pub(super) fn blas_below<S: Simd>(
 ) -> bool {
     let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
     let boxes = BoxRay::new(s, pre, pre.tmin - slack, 0.0);
-    let mut tris =
-        Triangles { s, accel, blas, tri: TriRay::new(s, pre), tmax: pre.tmax, slack, inst, hit, any, found: false };
+    let world = accel.instances[inst as usize].identity;
+    let mut tris = Triangles {
+        s,
+        accel,
+        blas,
+        tri: TriRay::new(s, pre),
+        pre: world.then_some(pre),
+        tmax: pre.tmax,
+        slack,
+        inst,
+        hit,
+        any,
+        found: false,
+    };
     if any {
         walk_below(s, &blas.wide, start, &boxes, BoxTest::Depth, &mut Unordered(&mut tris), cost);
     } else {
@@ -280,6 +325,9 @@ struct Triangles<'a, S: Simd> {
     accel: &'a Accel,
     blas: &'a Blas,
     tri: TriRay<S>,
+    /// The world-space ray (an identity instance): exact mode settles its
+    /// doubtful tests in f64 on the spot.
+    pre: Option<&'a RayPre>,
     tmax: f32,
     slack: f32,
     inst: u32,
@@ -309,7 +357,12 @@ impl<S: Simd> Visit for Triangles<'_, S> {
             let lanes = (end - g).min(S::LANES);
             let active = s.mask((1u32 << lanes) - 1);
             let tmax = if self.any { self.tmax } else { self.hit.t };
-            if let Some((ok, t, u, v)) = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active) {
+            let mut doubt = Doubt::new(s);
+            let hits = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active, &mut doubt, &mut cost.uncertain);
+            if doubt.lanes != 0 && !cost.uncertain {
+                cost.uncertain = self.unsettled(g, tmax, hits.map_or(0, |h| h.0.bits()), doubt.lanes);
+            }
+            if let Some((ok, t, u, v)) = hits {
                 let mut bits = ok.bits();
                 let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
                 while bits != 0 {
@@ -331,6 +384,26 @@ impl<S: Simd> Visit for Triangles<'_, S> {
                 }
             }
             g += S::LANES;
+        }
+        false
+    }
+}
+
+impl<S: Simd> Triangles<'_, S> {
+    /// Exact mode: whether the f64 test leaves any doubtful lane of leaf
+    /// group `g` unsettled (`crate::exact::settles`; always in object space).
+    #[cold]
+    #[inline(never)]
+    fn unsettled(&self, g: usize, tmax: f32, hit: u32, doubt: u32) -> bool {
+        let Some(pre) = self.pre else { return true };
+        let mut bits = doubt;
+        while bits != 0 {
+            let k = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let tri = &self.blas.triangles[g + k];
+            if !crate::exact::settles(pre.origin, pre.dir, pre.tmin, tmax, tri, hit & (1 << k) != 0) {
+                return true;
+            }
         }
         false
     }
@@ -392,8 +465,8 @@ mod tests {
             let mut occ = vec![false; rays.len()];
             let mut c1 = vec![RayCost::default(); rays.len()];
             let mut c2 = vec![RayCost::default(); rays.len()];
-            closest_batch(&accel, level, &rays, &mut hits, Some(&mut c1));
-            occluded_batch(&accel, level, &rays, &mut occ, Some(&mut c2));
+            closest_batch(&accel, level, false, &rays, &mut hits, Some(&mut c1));
+            occluded_batch(&accel, level, false, &rays, &mut occ, Some(&mut c2));
             let hits: Vec<_> = hits.iter().map(|h| (h.t.to_bits(), h.instance, h.primitive, h.u.to_bits())).collect();
             (hits, occ, c1, c2)
         };

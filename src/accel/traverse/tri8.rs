@@ -8,10 +8,10 @@
 //! exactly zero are recomputed in f64 as there, so the hits (t, u, v) are
 //! bit-identical to `triangle::intersect`'s.
 
-use super::lanes::{woop_sheared, Candidates};
+use super::lanes::{woop_sheared, Candidates, Doubt};
 use crate::accel::triangle::RayPre;
 use crate::accel::wide::TriangleSoa;
-use crate::simd::Simd;
+use crate::simd::{Float, Mask, Simd};
 
 /// The per-ray constants of the test, splatted: the origin and the shear
 /// in the ray's (kx, ky, kz) frame.
@@ -22,6 +22,8 @@ pub struct TriRay<S: Simd> {
     sy: S::F,
     sz: S::F,
     tmin: S::F,
+    /// Exact mode: the ray's `EdgeError` (rel, abs), splatted.
+    edge: Option<[S::F; 2]>,
     /// Rows of `TriangleSoa::coords` per vertex, in kx, ky, kz order.
     rows: [[usize; 3]; 3],
 }
@@ -42,6 +44,7 @@ impl<S: Simd> TriRay<S> {
             sy: s.splat(pre.sy),
             sz: s.splat(pre.sz),
             tmin: s.splat(pre.tmin),
+            edge: pre.edge.map(|e| [s.splat(e.rel), s.splat(e.abs)]),
             rows,
         }
     }
@@ -49,6 +52,11 @@ impl<S: Simd> TriRay<S> {
 
 /// Tests triangles `first..first + S::LANES` (lanes set in `active`) with
 /// `tmax`; returns the hit lanes with their t, u and v (None: no hit).
+/// Exact mode (`RayPre::edge`): sets `doubt.lanes` where rounding could
+/// have decided a lane's answer, and `tie` when it could have decided the
+/// order of two hit lanes (the leaf takes them in lane order against one
+/// `tmax`, so `woop_sheared`'s check against the closest hit so far does not
+/// see a tie between them).
 #[inline(always)]
 pub fn intersect_lanes<S: Simd>(
     s: S,
@@ -57,6 +65,8 @@ pub fn intersect_lanes<S: Simd>(
     first: usize,
     tmax: f32,
     active: S::M,
+    doubt: &mut Doubt<S::F>,
+    tie: &mut bool,
 ) -> Option<Candidates<S>> {
     let c = &soa.coords;
     let mut rel = [[s.splat(0.0); 3]; 3];
@@ -65,5 +75,29 @@ pub fn intersect_lanes<S: Simd>(
             rel[vertex][j] = s.load(&c[r.rows[vertex][j]][first..]) - r.o[j];
         }
     }
-    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, s.splat(tmax), active)
+    let hits = woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, s.splat(tmax), active, r.edge, doubt);
+    if let (Some(_), Some((ok, t, _, _))) = (r.edge, hits) {
+        if ok.bits().count_ones() > 1 && close_pair(ok.bits(), &t.to_array(), &doubt.t_err.to_array()) {
+            *tie = true;
+        }
+    }
+    hits
+}
+
+/// Whether two of the lanes `bits` have t within twice their summed errors.
+fn close_pair(bits: u32, t: &[f32; 16], err: &[f32; 16]) -> bool {
+    let mut rest = bits;
+    while rest != 0 {
+        let i = rest.trailing_zeros() as usize;
+        rest &= rest - 1;
+        let mut others = rest;
+        while others != 0 {
+            let j = others.trailing_zeros() as usize;
+            others &= others - 1;
+            if !((t[i] - t[j]).abs() > 2.0 * (err[i] + err[j])) {
+                return true;
+            }
+        }
+    }
+    false
 }

@@ -10,10 +10,10 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, TraceHint};
+use crate::accel::traverse::TraceHint;
 use crate::accel::{Hit, Ray};
 use crate::reference::Reference;
-use crate::render::{Mode, World};
+use crate::render::{with_queries, Mode, RenderSettings, World};
 
 use super::super::Kind;
 
@@ -40,23 +40,27 @@ pub struct GeometryError {
 }
 
 /// The traversal's answers for `rays` with `mode` (closest hits, or
-/// occlusion for shadow rays), in chunks on the current pool.
-pub fn trace(world: &World, mode: Mode, kind: Kind, rays: &[Ray]) -> (Vec<Hit>, Vec<bool>) {
+/// occlusion for shadow rays; exact mode's when `exact`), in chunks on the
+/// current pool.
+pub fn trace(world: &World, mode: Mode, exact: bool, kind: Kind, rays: &[Ray]) -> (Vec<Hit>, Vec<bool>) {
     const CHUNK: usize = 256;
     let hint = TraceHint { kind: Some(kind.ray_kind()), ..TraceHint::default() };
-    if kind.occlusion() {
-        let mut occ = vec![false; rays.len()];
-        occ.par_chunks_mut(CHUNK).zip(rays.par_chunks(CHUNK)).for_each(|(o, r)| {
-            trace_occluded_hinted(&world.accel, mode, &hint, r, o, None);
-        });
-        (Vec::new(), occ)
-    } else {
-        let mut hits = vec![Hit::MISS; rays.len()];
-        hits.par_chunks_mut(CHUNK).zip(rays.par_chunks(CHUNK)).for_each(|(h, r)| {
-            trace_closest_hinted(&world.accel, mode, &hint, r, h, None);
-        });
-        (hits, Vec::new())
-    }
+    let settings = RenderSettings { exact, ..RenderSettings::default() };
+    with_queries(world, &settings, |q| {
+        if kind.occlusion() {
+            let mut occ = vec![false; rays.len()];
+            occ.par_chunks_mut(CHUNK).zip(rays.par_chunks(CHUNK)).for_each(|(o, r)| {
+                q.occluded(mode, &hint, r, o, None);
+            });
+            (Vec::new(), occ)
+        } else {
+            let mut hits = vec![Hit::MISS; rays.len()];
+            hits.par_chunks_mut(CHUNK).zip(rays.par_chunks(CHUNK)).for_each(|(h, r)| {
+                q.closest(mode, &hint, r, h, None);
+            });
+            (hits, Vec::new())
+        }
+    })
 }
 
 /// Per-ray outcome, reduced into a [`GeometryError`].
@@ -76,13 +80,14 @@ pub fn measure(
     world: &World,
     reference: &Reference,
     mode: Mode,
+    exact: bool,
     kind: Kind,
     rays: &[Ray],
     max_rays: usize,
 ) -> GeometryError {
     let stride = rays.len().div_ceil(max_rays.max(1)).max(1);
     let sample: Vec<Ray> = rays.iter().step_by(stride).copied().collect();
-    let (hits, occluded) = trace(world, mode, kind, &sample);
+    let (hits, occluded) = trace(world, mode, exact, kind, &sample);
     let outcomes: Vec<Outcome> = (0..sample.len())
         .into_par_iter()
         .map(|i| {

@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::reference::Reference;
-use crate::render::{render_samples, Frame, Mode, RayKind, RenderSettings, SpawnOffset, World};
+use crate::render::{render_samples, with_queries, Frame, Mode, RayKind, RenderSettings, SpawnOffset, World};
 use crate::scene::Camera;
 
 use super::Kind;
@@ -114,6 +114,8 @@ pub fn configs(base: &RenderSettings, diag: f32) -> Vec<Config> {
         no_skip: true,
         ..Config::new("no skip", "no-skip (debug)", RenderSettings { no_skip: true, ..base.clone() })
     });
+    // Exact mode: same image but where f32 rounding decided a hit; its cost.
+    out.push(Config::new("exact", "exact mode", RenderSettings { exact: true, ..base.clone() }));
     // Combinations: anti-aliasing paid for by resolution or depth.
     out.push(Config { scale: 0.5, samples: 4, ..Config::new("scale 0.5 + 4 samples", "combination", base.clone()) });
     out.push(Config {
@@ -181,6 +183,9 @@ pub struct ErrorReport {
     /// The benchmark's ray sets (`bench::record`: reflection rays with
     /// every surface a mirror) against the f64 reference, single mode.
     pub bench_rays: Vec<GeometryError>,
+    /// The same in exact mode (`crate::exact`).
+    #[serde(default)]
+    pub bench_rays_exact: Vec<GeometryError>,
 }
 
 /// Where the sweep is, for a progress bar: (stage, done, total).
@@ -222,7 +227,7 @@ fn render_config(
     if c.no_skip {
         world.accel.lone_instance = None;
     }
-    let (frame, stats) = render_samples(world, camera, &s, c.samples, &world.accel, |_| {});
+    let (frame, stats) = with_queries(world, &s, |q| render_samples(world, camera, &s, c.samples, q, |_| {}));
     world.accel.lone_instance = lone;
     (image::resample(&frame, opts.width, opts.height), stats)
 }
@@ -246,7 +251,7 @@ fn config_geometry(
         .map(|&kind| {
             let set = super::record_kind(world, camera, &s, kind);
             let mode = s.modes.get(kind.ray_kind());
-            geometry::measure(world, reference, mode, kind, &set.rays, opts.geometry_rays)
+            geometry::measure(world, reference, mode, s.exact, kind, &set.rays, opts.geometry_rays)
         })
         .collect()
 }
@@ -320,10 +325,14 @@ pub fn sweep(
         .map(|r| r.name.clone());
 
     let bench_cfg = super::BenchConfig { width: opts.width, height: opts.height, ..Default::default() };
-    let bench_rays = super::record(world, camera, &bench_cfg)
-        .iter()
-        .map(|set| geometry::measure(world, &reference, Mode::Single, set.kind, &set.rays, opts.geometry_rays))
-        .collect();
+    let sets = super::record(world, camera, &bench_cfg);
+    let bench_measure = |exact: bool| -> Vec<GeometryError> {
+        let measure = |set: &super::Batches| {
+            geometry::measure(world, &reference, Mode::Single, exact, set.kind, &set.rays, opts.geometry_rays)
+        };
+        sets.iter().map(measure).collect()
+    };
+    let (bench_rays, bench_rays_exact) = (bench_measure(false), bench_measure(true));
 
     let report = ErrorReport {
         scene: world.scene.name.clone(),
@@ -340,6 +349,7 @@ pub fn sweep(
         equal_time,
         equal_error,
         bench_rays,
+        bench_rays_exact,
     };
     let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(dir.join("report.json"), json + "\n").context("cannot write report.json")?;

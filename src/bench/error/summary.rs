@@ -74,12 +74,13 @@ pub fn markdown(r: &ErrorReport) -> String {
             if c.pareto { "●" } else { "" }
         );
     }
-    s += "\n## The benchmark's ray sets against the f64 reference (single)\n\n\
+    s += "\n## The benchmark's ray sets against the f64 reference (single, and single exact)\n\n\
           | kind | rays (every n-th) | hit/miss disagreement | primitive mismatch | dt/t p50 | p99 | max | doubtful | failures |\n\
           |---|---:|---:|---:|---:|---:|---:|---:|---:|\n";
-    for g in &r.bench_rays {
+    let exact = r.bench_rays_exact.iter().map(|g| (g, " exact"));
+    for (g, label) in r.bench_rays.iter().map(|g| (g, "")).chain(exact) {
         s += &format!(
-            "| {} | {} (1/{}) | {:.3}% | {:.3}% | {:.1e} | {:.1e} | {:.1e} | {} | {} |\n",
+            "| {}{label} | {} (1/{}) | {:.3}% | {:.3}% | {:.1e} | {:.1e} | {:.1e} | {} | {} |\n",
             g.kind,
             g.rays,
             g.stride,
