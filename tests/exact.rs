@@ -9,11 +9,11 @@
 //! scenes: a missing one fails unless `RAYPACK_ALLOW_SKIP=1`).
 
 mod common;
-mod resources;
 
 use glam::{Affine3A, DVec3, Quat, Vec3};
 use rayon::prelude::*;
 
+use common::resources;
 use common::*;
 use raypack::accel::traverse::TraceHint;
 use raypack::accel::{BuildSettings, Hit, Ray};
@@ -93,15 +93,15 @@ fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> (
     assert_eq!(disagreements(&reference, rays, &want), (0, 0), "{label}: exact single disagrees with the reference");
     for mode in Mode::ALL.into_iter().filter(|&m| m != Mode::Single) {
         let got = trace(world, mode, Some(&exact), rays);
-        for i in 0..rays.len() {
+        for (i, ray) in rays.iter().enumerate() {
             assert!(
                 same_hit(&got.hits[i], &want.hits[i]),
                 "{label}: exact {mode:?} differs from exact single on {:?}: {:?} vs {:?}",
-                rays[i],
+                ray,
                 got.hits[i],
                 want.hits[i]
             );
-            assert_eq!(got.occluded[i], want.occluded[i], "{label}: exact {mode:?} occlusion differs on {:?}", rays[i]);
+            assert_eq!(got.occluded[i], want.occluded[i], "{label}: exact {mode:?} occlusion differs on {:?}", ray);
         }
     }
     let (n, re) = exact.counts();

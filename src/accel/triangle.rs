@@ -138,6 +138,7 @@ impl EdgeError {
     /// errors times the depths' spread, and the input error along the ray;
     /// `tmax` (the closest hit so far) gets twice that, for the other hit's error.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub fn near_interval(&self, bound: f32, det: f32, zs: [f32; 3], sz: f32, t: f32, tmin: f32, tmax: f32) -> bool {
         let depth = zs[0].abs().max(zs[1].abs()).max(zs[2].abs());
         let spread = zs[0].max(zs[1]).max(zs[2]) - zs[0].min(zs[1]).min(zs[2]);

@@ -58,6 +58,7 @@ impl<S: Simd> TriRay<S> {
 /// `tmax`, so `woop_sheared`'s check against the closest hit so far does not
 /// see a tie between them).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub fn intersect_lanes<S: Simd>(
     s: S,
     r: &TriRay<S>,
