@@ -20,7 +20,7 @@ use super::super::bvh::Node;
 use super::super::ray::Ray;
 use super::super::tlas::AccelInstance;
 use super::super::triangle::{EdgeError, RayPre, T_DOUBT};
-use super::{alpha_passes, pad_up, SLAB_PAD};
+use super::{alpha_passes_doubting, pad_up, SLAB_PAD};
 use crate::accel::Accel;
 use crate::simd::{Float, Mask, Simd};
 
@@ -896,9 +896,11 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
         if alpha && blas.alpha_index[i] != u32::MAX && win != 0 {
             let (ua, va) = (uu.to_array(), vv.to_array());
             for_bits(win, |k| {
-                if !alpha_passes(accel, blas, i, ua[k], va[k]) {
+                let mut doubt = false;
+                if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], r.exact.then_some(&mut doubt)) {
                     win &= !(1 << k);
                 }
+                uncertain |= (doubt as u32) << k;
             });
         }
         if win == 0 {
@@ -993,9 +995,11 @@ fn leaf_any_with<S: Simd, P: Pick<S>>(
         if alpha && blas.alpha_index[i] != u32::MAX {
             let (ua, va) = (uu.to_array(), vv.to_array());
             for_bits(hit, |k| {
-                if !alpha_passes(accel, blas, i, ua[k], va[k]) {
+                let mut doubt = false;
+                if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], r.exact.then_some(&mut doubt)) {
                     hit &= !(1 << k);
                 }
+                *uncertain |= (doubt as u32) << k;
             });
         }
         found |= hit;

@@ -113,6 +113,19 @@ pub fn robust_near_far(t0: Vec3, t1: Vec3) -> (Vec3, Vec3) {
 /// The any-hit alpha test of leaf-order triangle `i` at barycentrics (u, v).
 #[inline]
 pub fn alpha_passes(accel: &Accel, blas: &Blas, i: usize, u: f32, v: f32) -> bool {
+    alpha_passes_doubting(accel, blas, i, u, v, None)
+}
+
+/// How close to its cutoff an alpha must come for exact mode to doubt the
+/// f32 verdict: the f64 reference samples the texture at its own (f64)
+/// barycentrics; 1/64 covers a uv error of 1/64 texel at the steepest
+/// 8-bit alpha edge a bilinear filter can have.
+pub const ALPHA_DOUBT: f32 = 1.0 / 64.0;
+
+/// [`alpha_passes`]; exact mode (`doubt`): sets it when the alpha is within
+/// [`ALPHA_DOUBT`] of the cutoff.
+#[inline]
+pub fn alpha_passes_doubting(accel: &Accel, blas: &Blas, i: usize, u: f32, v: f32, doubt: Option<&mut bool>) -> bool {
     let Some(&idx) = blas.alpha_index.get(i) else { return true };
     if idx == u32::MAX {
         return true;
@@ -125,6 +138,9 @@ pub fn alpha_passes(accel: &Accel, blas: &Blas, i: usize, u: f32, v: f32) -> boo
         if let Some(tex) = accel.textures.get(t.texture as usize) {
             alpha *= tex.sample_alpha(t.uv(uv));
         }
+    }
+    if let Some(d) = doubt {
+        *d |= !((alpha - tri.cutoff).abs() > ALPHA_DOUBT);
     }
     alpha >= tri.cutoff
 }

@@ -23,7 +23,7 @@ use super::super::build::MAX_DEPTH;
 use super::super::bvh::Node;
 use super::super::triangle::intersect_doubting;
 use super::lanes::{near_first, slab_gather, Hits, Soa, MAX_LANES};
-use super::{alpha_passes, pad_up, TraceHint};
+use super::{alpha_passes_doubting, pad_up, TraceHint};
 use crate::accel::{Accel, Hit, Ray, RayCost};
 use crate::exact::settles;
 use crate::simd::{dispatch, Kernel, Mask, Simd};
@@ -363,7 +363,8 @@ impl Walk<'_> {
                         }
                         if self.occlusion {
                             if let Some(t) = found {
-                                if alpha_passes(accel, blas, i, t.u, t.v) {
+                                let doubt = r.exact.then_some(&mut h.uncertain[j]);
+                                if alpha_passes_doubting(accel, blas, i, t.u, t.v, doubt) {
                                     h.occluded[j] = true;
                                     self.oalive[j / S::LANES] &= !(1 << (j % S::LANES));
                                     remaining -= 1;
@@ -375,7 +376,8 @@ impl Walk<'_> {
                             let key = ((inst as u64) << 32) | prim as u64;
                             let old = ((h.inst[j] as u64) << 32) | h.prim[j] as u64;
                             let beats = t.t < h.t[j] || (t.t == h.t[j] && key < old);
-                            if beats && alpha_passes(accel, blas, i, t.u, t.v) {
+                            let doubt = r.exact.then_some(&mut h.uncertain[j]);
+                            if beats && alpha_passes_doubting(accel, blas, i, t.u, t.v, doubt) {
                                 (h.t[j], h.u[j], h.v[j], h.inst[j], h.prim[j]) = (t.t, t.u, t.v, inst, prim);
                                 h.tcull[j] = pad_up(t.t);
                             }

@@ -6,7 +6,7 @@
 use super::lanes::Doubt;
 use super::tri8::{intersect_lanes, TriRay};
 use super::walk8::{walk_below, BoxRay, BoxTest, Visit};
-use super::{alpha_passes, pad_up};
+use super::{alpha_passes_doubting, pad_up};
 use crate::accel::triangle::{EdgeError, RayPre};
 use crate::accel::wide::ChildRef;
 use crate::accel::{Accel, Blas, Hit, Ray, RayCost};
@@ -257,6 +257,7 @@ pub(super) fn blas_below<S: Simd>(
         blas,
         tri: TriRay::new(s, pre),
         pre: world.then_some(pre),
+        exact: pre.edge.is_some(),
         tmax: pre.tmax,
         slack,
         inst,
@@ -328,6 +329,8 @@ struct Triangles<'a, S: Simd> {
     /// The world-space ray (an identity instance): exact mode settles its
     /// doubtful tests in f64 on the spot.
     pre: Option<&'a RayPre>,
+    /// Exact mode (the alpha test reports doubt too).
+    exact: bool,
     tmax: f32,
     slack: f32,
     inst: u32,
@@ -369,15 +372,17 @@ impl<S: Simd> Visit for Triangles<'_, S> {
                     let k = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
                     let i = g + k;
+                    let doubt = self.exact.then_some(&mut cost.uncertain);
                     if self.any {
-                        if alpha_passes(self.accel, blas, i, u[k], v[k]) {
+                        if alpha_passes_doubting(self.accel, blas, i, u[k], v[k], doubt) {
                             self.found = true;
                             return true;
                         }
                         continue;
                     }
                     let key = ((self.inst as u64) << 32) | blas.primitive_ids[i] as u64;
-                    if self.hit.is_beaten_by(t[k], key) && alpha_passes(self.accel, blas, i, u[k], v[k]) {
+                    if self.hit.is_beaten_by(t[k], key) && alpha_passes_doubting(self.accel, blas, i, u[k], v[k], doubt)
+                    {
                         *self.hit =
                             Hit { t: t[k], instance: self.inst, primitive: blas.primitive_ids[i], u: u[k], v: v[k] };
                     }
