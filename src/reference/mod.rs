@@ -402,8 +402,18 @@ impl Geometry {
                 (Bvh64::build(&boxes), if all.is_empty() { 0.0 } else { all.magnitude() })
             })
             .collect();
+        let mut g = Geometry { meshes, mesh_bvhs, instances: Vec::new(), instance_bvh: (Bvh64::build(&[]), 0.0) };
+        g.place_instances(scene);
+        g
+    }
+
+    /// Places the instances where `scene` has them now (the meshes must be
+    /// those this geometry was built from): after an animation moved them,
+    /// this rebuilds the instance level only.
+    pub fn place_instances(&mut self, scene: &Scene) {
+        let meshes = &self.meshes;
         let object_box = |m: usize| meshes[m].iter().fold(Box64::EMPTY, |b, t| b.union(Box64::of_points(&t.v)));
-        let instances: Vec<RefInstance> = scene
+        self.instances = scene
             .instances
             .iter()
             .enumerate()
@@ -412,10 +422,9 @@ impl Geometry {
                 RefInstance::new(i as u32, inst.mesh, &inst.transform, &object_box(inst.mesh as usize))
             })
             .collect();
-        let boxes: Vec<Box64> = instances.iter().map(|i| i.world_box).collect();
+        let boxes: Vec<Box64> = self.instances.iter().map(|i| i.world_box).collect();
         let world = boxes.iter().fold(Box64::EMPTY, |a, b| a.union(*b));
-        let instance_bvh = (Bvh64::build(&boxes), if world.is_empty() { 0.0 } else { world.magnitude() });
-        Geometry { meshes, mesh_bvhs, instances, instance_bvh }
+        self.instance_bvh = (Bvh64::build(&boxes), if world.is_empty() { 0.0 } else { world.magnitude() });
     }
 }
 

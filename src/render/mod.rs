@@ -87,6 +87,10 @@ impl World {
         for &i in &u.moved {
             self.instance_errors[i as usize] = shade::InstanceError::new(&self.accel.instances[i as usize]);
         }
+        // Exact mode's f64 copy follows the instances too.
+        if let (false, Some(g)) = (u.moved.is_empty(), self.exact_geometry.get_mut()) {
+            g.place_instances(&self.scene);
+        }
         FrameUpdate {
             update: Duration::ZERO,
             rebuild: start.elapsed(),
