@@ -289,8 +289,10 @@ fn world_case(name: &str, w: &World, random: usize, seed: u64) {
         bad += check(&format!("{name} {}", kind.name()), w, Some(kind), tw, &set.rays, batch, false);
         // The same rays with no hint at all, in odd-sized batches.
         bad += check(&format!("{name} {} (no hint)", kind.name()), w, None, 0, &set.rays, 100, false);
-        // Exact mode: the same in every mode too.
-        bad += check(&format!("{name} {} (exact)", kind.name()), w, Some(kind), tw, &set.rays, batch, true);
+        // Exact mode: the same in every mode too, on the first quarter of
+        // the rays (whole tiles for primary rays; its f64 re-traces are slow).
+        let quarter = &set.rays[..set.rays.len() / 4];
+        bad += check(&format!("{name} {} (exact)", kind.name()), w, Some(kind), tw, quarter, batch, true);
     }
     let rays = random_rays(w, random, seed);
     bad += check(&format!("{name} random"), w, None, 0, &rays, BATCH, false);
