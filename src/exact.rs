@@ -11,27 +11,30 @@
 //! reference; every other ray's f32 answer is the exact one already.
 //!
 //! Most doubtful triangle tests are settled on the spot: the kernel
-//! (`settles`) runs the reference's own f64 test on that one triangle and
-//! keeps the f32 answer when both say hit, or both miss, and no tie with the
-//! closest hit is in reach. Only a disagreement, a tie, or a doubt in an
-//! instance's object space (the reference maps the ray in f64, the kernel
-//! in f32) flags the ray for the whole re-trace.
+//! (`settles`) runs the reference's own f64 test on that one triangle, on
+//! the ray as the reference sees it (in an instance's object space: the
+//! world ray mapped by the reference's f64 inverse, `Space`), and keeps the
+//! f32 answer when both say hit, or both miss, and no tie with the closest
+//! hit is in reach. Only a disagreement, a tie, an alpha near its cutoff or
+//! an instance the reference leaves out flags the ray for the whole
+//! re-trace (`Fallback`, counted).
 //!
 //! A re-evaluated hit keeps the f32 test's t, u, v for the triangle the
 //! reference found (`triangle::plane_hit`, what the kernels compute for it),
 //! so the answer does not depend on which rays a traversal mode happened to
 //! flag: every mode gives the same hits, bit for bit, as without exact mode.
 
-use std::cell::RefCell;
+use std::cell::{Cell, OnceCell, RefCell};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use glam::{Affine3A, Vec3};
+
+use crate::accel::tlas::AccelInstance;
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, Mode, TraceHint};
 use crate::accel::triangle::{plane_hit, RayPre};
-use glam::Vec3;
-
 use crate::accel::{Accel, Hit, Ray, RayCost};
-use crate::reference::intersect::{candidate, InputError, Ray64};
-use crate::reference::{Geometry, RefHit, Reference};
+use crate::reference::intersect::{candidate, Candidate, InputError, Ray64};
+use crate::reference::{widen_ray, Geometry, ObjectMap, RefHit, Reference};
 use crate::render::{RayQueries, World};
 use crate::scene::Scene;
 
@@ -43,6 +46,7 @@ pub struct Exact<'a> {
     reference: Reference<'a>,
     rays: AtomicU64,
     reevaluated: AtomicU64,
+    fallbacks: [AtomicU64; 4],
 }
 
 thread_local! {
@@ -68,6 +72,7 @@ impl<'a> Exact<'a> {
             reference,
             rays: AtomicU64::new(0),
             reevaluated: AtomicU64::new(0),
+            fallbacks: Default::default(),
         }
     }
 
@@ -76,11 +81,18 @@ impl<'a> Exact<'a> {
         (self.rays.load(Ordering::Relaxed), self.reevaluated.load(Ordering::Relaxed))
     }
 
+    /// The re-traced rays by why the kernels could not settle them (they sum
+    /// to the re-traced rays of [`Exact::counts`]).
+    pub fn fallbacks(&self) -> [(Fallback, u64); 4] {
+        Fallback::ALL.map(|f| (f, self.fallbacks[f as usize].load(Ordering::Relaxed)))
+    }
+
     /// Closest hits of a batch: the f64 reference's hit, with the f32 test's
     /// t, u, v for that triangle.
     pub fn closest(&self, mode: Mode, hint: &TraceHint, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
         let hint = TraceHint { exact: true, ..*hint };
         with_costs(rays.len(), costs, |c| {
+            drain_fallbacks();
             trace_closest_hinted(self.accel, mode, &hint, rays, hits, Some(c));
             self.reevaluate(c, |i| {
                 hits[i] = self.reference.closest(&rays[i]).map_or(Hit::MISS, |h| self.f32_hit(&rays[i], &h))
@@ -99,6 +111,7 @@ impl<'a> Exact<'a> {
     ) {
         let hint = TraceHint { exact: true, ..*hint };
         with_costs(rays.len(), costs, |c| {
+            drain_fallbacks();
             trace_occluded_hinted(self.accel, mode, &hint, rays, occluded, Some(c));
             self.reevaluate(c, |i| occluded[i] = self.reference.occluded(&rays[i]));
         });
@@ -106,6 +119,9 @@ impl<'a> Exact<'a> {
 
     /// Calls `f` on every ray the traversal doubts, and counts.
     fn reevaluate(&self, costs: &[RayCost], mut f: impl FnMut(usize)) {
+        for (count, n) in self.fallbacks.iter().zip(drain_fallbacks()) {
+            count.fetch_add(n, Ordering::Relaxed);
+        }
         let mut n = 0;
         for (i, _) in costs.iter().enumerate().filter(|(_, c)| c.uncertain) {
             f(i);
@@ -134,18 +150,189 @@ impl<'a> Exact<'a> {
     }
 }
 
-/// Settles a triangle test the kernel doubted, for a world-space ray
-/// (origin `o`, direction `d`, interval [tmin, tmax] with tmax the closest
-/// hit so far): true when the f32 answer `f32_hit` stands, as the f64
-/// reference's test of this triangle (`reference::intersect::candidate`,
-/// what `Reference::closest` runs on it) says the same and its t is not
-/// within twice its f32 error of tmax (a tie the closest hit decides).
-pub fn settles(o: Vec3, d: Vec3, tmin: f32, tmax: f32, tri: &[Vec3; 3], f32_hit: bool) -> bool {
-    let ray = Ray64 { origin: o.as_dvec3(), dir: d.as_dvec3(), tmin: tmin as f64, tmax: tmax as f64 };
-    let c = candidate(&ray, &tri.map(|p| p.as_dvec3()), &InputError::default());
-    let hit = c.is_some_and(|c| c.is_hit(ray.tmin, ray.tmax));
-    let tie = c.is_some_and(|c| c.bary.iter().all(|&b| b >= 0.0) && (c.t - ray.tmax).abs() <= 2.0 * c.t_err);
-    hit == f32_hit && !tie
+/// The space a traversal's rays are in, as exact mode settles its doubtful
+/// triangle tests there: the world (the default; or an identity instance),
+/// or an instance's object space, mapped as the f64 reference maps it
+/// ([`ObjectMap`], made at the first doubt of the instance visit).
+#[derive(Default)]
+pub struct Space {
+    transform: Option<Affine3A>,
+    map: OnceCell<Option<ObjectMap>>,
+}
+
+impl Space {
+    /// The object space of `inst` (world space for the identity).
+    pub fn of(inst: &AccelInstance) -> Space {
+        Space { transform: (!inst.identity).then_some(inst.object_to_world), map: OnceCell::new() }
+    }
+
+    /// Moves to the object space of `inst`, keeping the map made already
+    /// when the transform is the same (a packet filled group by group).
+    pub fn enter(&mut self, inst: &AccelInstance) {
+        let transform = (!inst.identity).then_some(inst.object_to_world);
+        if transform != self.transform {
+            *self = Space { transform, map: OnceCell::new() };
+        }
+    }
+
+    /// The ray the reference tests this space's triangles with, for the
+    /// world ray `world` (whose tmax is left as it is), and the f32 object
+    /// ray's input error; None when the reference leaves the instance out.
+    fn ray(&self, world: &Ray) -> Option<(Ray64, InputError)> {
+        let r = widen_ray(world);
+        match &self.transform {
+            None => Some((r, InputError::default())),
+            Some(m) => self.map.get_or_init(|| ObjectMap::new(m)).map(|map| map.to_object(&r)),
+        }
+    }
+}
+
+/// A triangle test the kernel doubted: the triangle (in the space of the
+/// traversal's rays), its tie-break key, and the f32 answer (t of a hit in
+/// the interval tested).
+#[derive(Clone, Copy, Debug)]
+pub struct Doubted<'a> {
+    pub tri: &'a [Vec3; 3],
+    pub instance: u32,
+    pub primitive: u32,
+    pub f32_hit: Option<f32>,
+}
+
+/// The closest hit so far of a closest-hit query (the interval a doubted
+/// test was tested in ends at its t).
+#[derive(Clone, Copy)]
+pub struct ClosestHit<'a> {
+    pub accel: &'a Accel,
+    pub instance: u32,
+    pub primitive: u32,
+    pub t: f32,
+}
+
+/// Settles a triangle test the kernel doubted, for the world ray `world`
+/// in `space`, tested in [world.tmin, `tmax`] (`tmax`: the closest hit's
+/// t, given as `closest`, or the ray's own end): true when the f32 answer
+/// stands. The f64 reference's test of this triangle
+/// (`reference::intersect::candidate` on the ray as `Reference::closest`
+/// maps it) must say the same; and where its t is within twice its f32
+/// error of the closest hit (a tie), the two must come in the reference's
+/// order (t, then instance, then primitive, both in f64) as in the f32 one.
+/// Else the ray needs the whole f64 re-trace: [`note`]s why.
+pub fn settles(space: &Space, world: &Ray, tmax: f32, doubted: &Doubted, closest: Option<&ClosestHit>) -> bool {
+    let Some((mut ray, err)) = space.ray(world) else {
+        note(Fallback::Unmapped);
+        return false;
+    };
+    ray.tmax = tmax as f64;
+    let c = candidate(&ray, &doubted.tri.map(|p| p.as_dvec3()), &err);
+    let inside = |c: &Candidate| c.bary.iter().all(|&b| b >= 0.0);
+    match (c, closest) {
+        (Some(c), Some(closest)) if inside(&c) && (c.t - ray.tmax).abs() <= 2.0 * c.t_err => {
+            match first_as_the_reference(space, world, &c, doubted, closest) {
+                Some(true) => true,
+                Some(false) => {
+                    note(Fallback::Disagrees);
+                    false
+                }
+                None => {
+                    note(Fallback::Tie);
+                    false
+                }
+            }
+        }
+        _ => {
+            let hit = c.is_some_and(|c| c.is_hit(ray.tmin, ray.tmax));
+            if hit != doubted.f32_hit.is_some() {
+                note(Fallback::Disagrees);
+            }
+            hit == doubted.f32_hit.is_some()
+        }
+    }
+}
+
+/// Whether the f32 traversal and the reference agree on taking the doubted
+/// triangle (f64 candidate `c`) over the closest hit: Some(agree), None
+/// when the closest hit's triangle cannot be tested as the reference does.
+fn first_as_the_reference(
+    space: &Space,
+    world: &Ray,
+    c: &Candidate,
+    d: &Doubted,
+    closest: &ClosestHit,
+) -> Option<bool> {
+    let inst = &closest.accel.instances[closest.instance as usize];
+    let tri = closest.accel.blases[inst.blas as usize].triangle_of(closest.primitive)?;
+    let other;
+    let closest_space = if closest.instance == d.instance {
+        space
+    } else {
+        other = Space::of(inst);
+        &other
+    };
+    let (ray, err) = closest_space.ray(world)?;
+    let a = candidate(&ray, &tri.map(|p| p.as_dvec3()), &err)?;
+    let key = (d.instance, d.primitive);
+    let closest_key = (closest.instance, closest.primitive);
+    // The reference: inside, in the ray's interval, before the closest hit.
+    let in_interval = c.t >= ray.tmin && c.t <= world.tmax as f64;
+    let f64_first = in_interval && (c.t < a.t || (c.t == a.t && key < closest_key));
+    // The traversal: a hit in [tmin, closest.t] that `Hit::is_beaten_by`.
+    let f32_first = d.f32_hit.is_some_and(|t| t < closest.t || (t == closest.t && key < closest_key));
+    Some(f64_first == f32_first)
+}
+
+/// Why exact mode re-traces a ray in f64 rather than settling its doubtful
+/// triangle tests one by one (counted per ray, the first reason met).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fallback {
+    /// The f64 test of a doubtful triangle gives the other answer (or puts
+    /// it on the other side of the closest hit it ties with): the f32
+    /// traversal went wrong there, and what is right may lie elsewhere.
+    Disagrees,
+    /// A doubtful test ties with the closest hit, whose triangle the f64
+    /// test cannot order it against (its plane is parallel to the ray in
+    /// f64, or the reference leaves its instance out).
+    Tie,
+    /// An alpha within `traverse::ALPHA_DOUBT` of its cutoff (the reference
+    /// samples the texture at its own uv).
+    Alpha,
+    /// The reference leaves the instance out (a transform it cannot invert).
+    Unmapped,
+}
+
+impl Fallback {
+    pub const ALL: [Fallback; 4] = [Fallback::Disagrees, Fallback::Tie, Fallback::Alpha, Fallback::Unmapped];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Fallback::Disagrees => "disagrees",
+            Fallback::Tie => "tie",
+            Fallback::Alpha => "alpha",
+            Fallback::Unmapped => "unmapped",
+        }
+    }
+}
+
+thread_local! {
+    /// Rays sent to the re-trace by this thread's kernels, per [`Fallback`]
+    /// (drained by [`Exact`] around each batch; the kernels run on the
+    /// caller's thread).
+    static FALLBACKS: Cell<[u64; 4]> = const { Cell::new([0; 4]) };
+}
+
+/// Counts a ray the kernel sends to the f64 re-trace, and why. The kernels
+/// call it once per ray (when they first flag it).
+#[cold]
+pub fn note(why: Fallback) {
+    FALLBACKS.with(|f| {
+        let mut n = f.get();
+        n[why as usize] += 1;
+        f.set(n);
+    });
+}
+
+/// This thread's fallback counts since the last call.
+fn drain_fallbacks() -> [u64; 4] {
+    FALLBACKS.with(|f| f.replace([0; 4]))
 }
 
 /// Calls `f` with per-ray costs: the caller's, or a scratch buffer.

@@ -85,6 +85,12 @@ fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> (
     let reference = Reference::new(&world.scene, true);
     let f32_answers = trace(world, Mode::Single, None, rays);
     let f32_bad = disagreements(&reference, rays, &f32_answers);
+    // Every mode's f32 pass first: exact mode then reuses packet scratch
+    // that batches without it have sized.
+    for mode in Mode::ALL.into_iter().filter(|&m| m != Mode::Single) {
+        let got = trace(world, mode, None, rays);
+        assert!(got.occluded == f32_answers.occluded, "{label}: f32 {mode:?} occlusion differs from single's");
+    }
     if f32_must_disagree {
         assert!(f32_bad.0 + f32_bad.1 > 0, "{label}: the f32 traversal agrees with the reference on every ray");
     }
@@ -105,11 +111,16 @@ fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> (
         }
     }
     let (n, re) = exact.counts();
+    let why = exact.fallbacks();
+    // Each re-traced ray is counted once, by the first reason met.
+    assert_eq!(why.iter().map(|w| w.1).sum::<u64>(), re, "{label}: fallback counts {why:?}");
+    let why: Vec<String> = why.iter().map(|(f, k)| format!("{} {k}", f.name())).collect();
     report(&format!(
-        "exact {label}: {} rays, f32 disagrees with the f64 reference on {} closest and {} occlusion answers, exact on none (every mode); {re} of {n} traced rays re-evaluated",
+        "exact {label}: {} rays, f32 disagrees with the f64 reference on {} closest and {} occlusion answers, exact on none (every mode); {re} of {n} traced rays re-evaluated ({})",
         rays.len(),
         f32_bad.0,
-        f32_bad.1
+        f32_bad.1,
+        why.join(", ")
     ));
     f32_bad
 }

@@ -1,6 +1,7 @@
 //! Bottom-level acceleration structure: a BVH over one mesh's triangles,
 //! in the mesh's object space.
 
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use glam::{Vec2, Vec3};
@@ -48,6 +49,9 @@ pub struct Blas {
     /// refit that makes one of them hittable must be a rebuild.
     pub left_out: Vec<(u32, [u32; 3])>,
     pub stats: BvhStats,
+    /// Exact mode: a leaf-order index of each mesh triangle (u32::MAX for
+    /// one left out), built on first use (`Blas::leaf_of`).
+    leaf_index: OnceLock<Vec<u32>>,
 }
 
 impl Blas {
@@ -100,7 +104,23 @@ impl Blas {
             vertex_count: mesh.positions.len(),
             left_out,
             stats,
+            leaf_index: OnceLock::new(),
         }
+    }
+
+    /// The vertices of mesh triangle `primitive` (exact mode orders a hit
+    /// against the closest one so far with them); None for one left out.
+    pub fn triangle_of(&self, primitive: u32) -> Option<&[Vec3; 3]> {
+        let index = self.leaf_index.get_or_init(|| {
+            let n = self.primitive_ids.iter().map(|&p| p as usize + 1).max().unwrap_or(0);
+            let mut index = vec![u32::MAX; n];
+            for (leaf, &p) in self.primitive_ids.iter().enumerate() {
+                index[p as usize] = leaf as u32;
+            }
+            index
+        });
+        let &leaf = index.get(primitive as usize)?;
+        self.triangles.get(leaf as usize)
     }
 
     /// Checks the tree (`bvh::validate` over the stored triangles' boxes; an

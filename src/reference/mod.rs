@@ -262,12 +262,21 @@ impl Judge {
 struct RefInstance {
     index: u32,
     mesh: u32,
-    identity: bool,
-    world_to_object: DAffine3,
+    map: ObjectMap,
     /// World box of the instanced mesh (its object box's corners mapped in f64).
     world_box: Box64,
+}
+
+/// How the reference maps a world ray into an instance's object space: the
+/// f64 inverse of the instance transform widened to f64, and what an f32
+/// object-space ray can be off by. Exact mode (`crate::exact::Space`) maps
+/// rays with it too, so that it tests a triangle as the reference does.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObjectMap {
+    identity: bool,
+    world_to_object: DAffine3,
     /// What an f32 object-space ray can be off by, per unit of the world
-    /// origin's and direction's magnitude, and a constant (see `input_error`).
+    /// origin's and direction's magnitude, and a constant.
     per_origin: f64,
     constant: f64,
     per_dir: f64,
@@ -288,8 +297,11 @@ fn norm_inf(m: &DMat3) -> f64 {
     (0..3).map(|i| m.row(i).abs().element_sum()).fold(0.0, f64::max)
 }
 
-impl RefInstance {
-    fn new(index: u32, mesh: u32, m: &glam::Affine3A, object_box: &Box64) -> Option<RefInstance> {
+impl ObjectMap {
+    /// The map of the instance transform `m` (object to world); None when an
+    /// f32 renderer could not use it (see `widen`): the reference leaves such
+    /// an instance out.
+    pub fn new(m: &glam::Affine3A) -> Option<ObjectMap> {
         let (a, ok) = widen(m);
         if !ok {
             return None;
@@ -303,19 +315,18 @@ impl RefInstance {
         let kappa = norm_inf(&a.matrix3) * norm_inf(&w.matrix3);
         let rel = if identity { 0.0 } else { (2.0 * kappa.max(1.0) + 3.0) * UNIT_ROUNDOFF };
         let wn = norm_inf(&w.matrix3);
-        Some(RefInstance {
-            index,
-            mesh,
+        Some(ObjectMap {
             identity,
             world_to_object: w,
-            world_box: Box64::of_points(&corners(object_box).map(|c| a.transform_point3(c))),
             per_origin: rel * wn,
             constant: rel * w.translation.abs().max_element(),
             per_dir: rel * wn,
         })
     }
 
-    fn to_object(&self, r: &Ray64) -> (Ray64, InputError) {
+    /// The world ray `r` in object space (the direction not renormalised,
+    /// so t means the same in both), and the f32 object-space ray's error.
+    pub fn to_object(&self, r: &Ray64) -> (Ray64, InputError) {
         if self.identity {
             return (*r, InputError::default());
         }
@@ -329,6 +340,19 @@ impl RefInstance {
             dir: self.per_dir * r.dir.abs().max_element(),
         };
         (ray, err)
+    }
+}
+
+impl RefInstance {
+    fn new(index: u32, mesh: u32, m: &glam::Affine3A, object_box: &Box64) -> Option<RefInstance> {
+        let map = ObjectMap::new(m)?;
+        let (a, _) = widen(m);
+        Some(RefInstance {
+            index,
+            mesh,
+            map,
+            world_box: Box64::of_points(&corners(object_box).map(|c| a.transform_point3(c))),
+        })
     }
 }
 
@@ -452,7 +476,7 @@ impl<'a> Reference<'a> {
         mut visit: impl FnMut(&RefInstance, &RefTri, &Candidate) -> ControlFlow<()>,
     ) {
         let mut instance = |inst: &RefInstance| -> ControlFlow<()> {
-            let (local, err) = inst.to_object(r);
+            let (local, err) = inst.map.to_object(r);
             let tris = &self.geometry.meshes[inst.mesh as usize];
             let (tree, magnitude) = &self.geometry.mesh_bvhs[inst.mesh as usize];
             let grow = bvh::margin(local.origin, *magnitude);

@@ -22,6 +22,7 @@ use super::super::tlas::AccelInstance;
 use super::super::triangle::{EdgeError, RayPre, T_DOUBT};
 use super::{alpha_passes_doubting, pad_up, SLAB_PAD};
 use crate::accel::Accel;
+use crate::exact::{settles, ClosestHit, Doubted, Space};
 use crate::simd::{Float, Mask, Simd};
 
 /// Widest lane group any kernel uses; arrays are padded to a multiple of it.
@@ -86,9 +87,11 @@ pub struct Soa {
     pub exact: bool,
     pub edge_rel: Vec<f32>,
     pub edge_abs: Vec<f32>,
-    /// The lanes hold world-space rays (`fill_world`, or an identity
-    /// instance): exact mode can settle a doubtful test in f64 on the spot.
-    pub world_space: bool,
+    /// Exact mode: each lane's world-space ray, and the space the lanes'
+    /// rays are in, for settling a doubtful test in f64 on the spot as the
+    /// reference computes it (`crate::exact::settles`).
+    pub world_rays: Vec<Ray>,
+    pub space: Space,
 }
 
 impl Soa {
@@ -138,6 +141,14 @@ impl Soa {
         self.any_robust = false;
     }
 
+    /// Exact mode: room for every lane's world ray (the scratch may have
+    /// been sized by a batch without exact mode).
+    fn resize_world_rays(&mut self) {
+        if self.exact && self.world_rays.len() != self.ox.len() {
+            self.world_rays.resize(self.ox.len(), Ray::new(Vec3::ZERO, Vec3::Z, 0.0, 0.0));
+        }
+    }
+
     /// Number of lane groups covering `n` lanes.
     #[inline]
     pub fn groups(&self) -> usize {
@@ -163,7 +174,8 @@ impl Soa {
         let tlas = accel.lone_instance.is_none();
         let n = order.map_or(rays.len(), <[u32]>::len);
         self.resize(n, lanes);
-        self.world_space = true;
+        self.resize_world_rays();
+        self.space = Space::default();
         let groups = self.gperm.len();
         alive.clear();
         alive.resize(groups, 0);
@@ -196,6 +208,7 @@ impl Soa {
                 self.tmin_box[i] = ray.tmin - slack;
                 if self.exact {
                     (self.edge_rel[i], self.edge_abs[i]) = (EdgeError::WORLD.rel, EdgeError::WORLD.abs);
+                    self.world_rays[i] = *ray;
                 }
             }
             alive[g] = bits;
@@ -212,11 +225,14 @@ impl Soa {
     /// world rays in `world`.
     #[inline(always)]
     pub fn fill_object<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, act: &[u32], g0: usize, g1: usize) {
+        self.exact = world.exact;
         if self.n != world.n || self.lanes != S::LANES || self.ox.len() != world.ox.len() {
             self.resize(world.n, S::LANES);
         }
-        self.exact = world.exact;
-        self.world_space = inst.identity;
+        self.resize_world_rays();
+        if self.exact {
+            self.space.enter(inst);
+        }
         let m = &inst.world_to_object;
         let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
         for g in g0..=g1 {
@@ -234,7 +250,7 @@ impl Soa {
             s.load(&world.slack[b..]).store(&mut self.slack[b..]);
             s.load(&world.tmin_box[b..]).store(&mut self.tmin_box[b..]);
             if self.exact {
-                for_bits(act[g], |k| self.set_edge_error(inst, world, b + k, b + k));
+                for_bits(act[g], |k| self.set_exact(inst, world, b + k, b + k));
             }
         }
         // The sum of the transformed directions (the map is linear).
@@ -246,9 +262,12 @@ impl Soa {
     #[inline(always)]
     pub fn fill_gathered<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, lanes: &[u32]) {
         let n = lanes.len();
-        self.resize(n, S::LANES);
         self.exact = world.exact;
-        self.world_space = inst.identity;
+        self.resize(n, S::LANES);
+        self.resize_world_rays();
+        if self.exact {
+            self.space.enter(inst);
+        }
         let m = &inst.world_to_object;
         let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
         for g in 0..n.div_ceil(S::LANES) {
@@ -273,17 +292,19 @@ impl Soa {
             tmin_box.store(&mut self.tmin_box[b..]);
             if self.exact {
                 for (k, &i) in lanes[b..b + cnt].iter().enumerate() {
-                    self.set_edge_error(inst, world, b + k, i as usize);
+                    self.set_exact(inst, world, b + k, i as usize);
                 }
             }
         }
         self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
     }
 
-    /// Exact mode: lane `i`'s [`EdgeError`] in `inst`'s space, for world lane `w`.
-    fn set_edge_error(&mut self, inst: &AccelInstance, world: &Soa, i: usize, w: usize) {
+    /// Exact mode: lane `i`'s [`EdgeError`] in `inst`'s space and its world
+    /// ray, for world lane `w`.
+    fn set_exact(&mut self, inst: &AccelInstance, world: &Soa, i: usize, w: usize) {
         let e = EdgeError::object(inst, Vec3::new(world.ox[w], world.oy[w], world.oz[w]));
         (self.edge_rel[i], self.edge_abs[i]) = (e.rel, e.abs);
+        self.world_rays[i] = world.world_rays[w];
     }
 
     /// The scalar constants of lane `i` (for scalar fallbacks).
@@ -671,24 +692,59 @@ impl<F: Float> Doubt<F> {
     }
 }
 
-/// Exact mode: the lanes of group `b..` (rays) whose doubtful test of
-/// triangle `tri` (`doubt`, f32 hits `hit`, interval up to `tmax`) the f64
-/// test does not settle (`crate::exact::settles`; every doubt in object space).
+/// A triangle of a leaf as exact mode settles a doubtful test of it: its
+/// vertices and tie-break key (instance, primitive).
+struct LeafTri<'a> {
+    tri: &'a [Vec3; 3],
+    instance: u32,
+    primitive: u32,
+}
+
+/// Exact mode: the lanes of group `b..` (rays) whose doubtful test of `tri`
+/// (`doubt`; the lanes in `cand` hit at its t, in an interval up to `tmax`)
+/// the f64 test does not settle (`crate::exact::settles`); `closest`: the
+/// lanes' closest hits so far (closest-hit queries).
 #[cold]
 #[inline(never)]
-fn unsettled(r: &Soa, b: usize, doubt: u32, hit: u32, tmax: &[f32; 16], tri: &[Vec3; 3]) -> u32 {
-    if !r.world_space {
-        return doubt;
-    }
+fn unsettled(
+    r: &Soa,
+    b: usize,
+    doubt: u32,
+    cand: (u32, &[f32; 16]),
+    tmax: &[f32; 16],
+    tri: &LeafTri,
+    closest: Option<(&Accel, &Hits)>,
+) -> u32 {
     let mut out = 0;
     for_bits(doubt, |k| {
         let i = b + k;
-        let (o, d) = (Vec3::new(r.ox[i], r.oy[i], r.oz[i]), Vec3::new(r.dx[i], r.dy[i], r.dz[i]));
-        if !crate::exact::settles(o, d, r.tmin[i], tmax[k], tri, hit & (1 << k) != 0) {
+        let doubted = Doubted {
+            tri: tri.tri,
+            instance: tri.instance,
+            primitive: tri.primitive,
+            f32_hit: (cand.0 & (1 << k) != 0).then_some(cand.1[k]),
+        };
+        let closest = closest.filter(|(_, h)| h.inst[i] != u32::MAX).map(|(accel, h)| ClosestHit {
+            accel,
+            instance: h.inst[i],
+            primitive: h.prim[i],
+            t: tmax[k],
+        });
+        if !settles(&r.space, &r.world_rays[i], tmax[k], &doubted, closest.as_ref()) {
             out |= 1 << k;
         }
     });
     out
+}
+
+/// The lanes of the group at `b` that exact mode has flagged already.
+#[inline(always)]
+fn flagged(h: &Hits, b: usize, lanes: usize) -> u32 {
+    let mut bits = 0;
+    for (k, &u) in h.uncertain[b..b + lanes].iter().enumerate() {
+        bits |= (u as u32) << k;
+    }
+    bits
 }
 
 /// Lanes hit in the interval, and their t, u, v.
@@ -759,14 +815,16 @@ pub(crate) fn woop_sheared<S: Simd>(
         edges_f64(z.bits(), &e, &mut ua, &mut va, &mut wa);
         (u, v, w) = (s.load(&ua), s.load(&va), s.load(&wa));
     }
-    // Exact mode: `EdgeError::near_edge` per lane.
-    let bound = edge.map(|[er, ea]| {
+    // Exact mode: `EdgeError::near_edge` per lane (no closure: it would
+    // not be compiled with the kernel's target features).
+    let mut bound = None;
+    if let Some([er, ea]) = edge {
         let m = ax.abs().max(ay.abs()).max(bx.abs()).max(by.abs()).max(cx.abs()).max(cy.abs());
         let zm = a[2].abs().max(b[2].abs()).max(c[2].abs());
-        let bound = m * (er * (m + zm) + ea);
-        doubt.lanes |= active.and_not(u.abs().min(v.abs()).min(w.abs()).gt(bound)).bits();
-        (bound, ea)
-    });
+        let edge_bound = m * (er * (m + zm) + ea);
+        doubt.lanes |= active.and_not(u.abs().min(v.abs()).min(w.abs()).gt(edge_bound)).bits();
+        bound = Some((edge_bound, ea));
+    }
     let neg = u.lt(zero) | v.lt(zero) | w.lt(zero);
     let pos = u.gt(zero) | v.gt(zero) | w.gt(zero);
     let inside = active.and_not(neg & pos);
@@ -869,13 +927,16 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
     let mut v = s.load(&h.v[b..]);
     let mut changed = 0u32;
     let alpha = !blas.alpha_index.is_empty();
-    let mut uncertain = 0u32;
+    // Exact mode: lanes flagged already are not settled (nor counted) again.
+    let mut uncertain = if r.exact { flagged(h, b, S::LANES) } else { 0 };
     for i in first..first + count {
         let mut doubt = Doubt::new(s);
         let cand = woop(s, p, ray, &blas.triangles[i], t, act, &mut doubt);
-        if doubt.lanes != 0 {
-            let hit = cand.map_or(0, |c| c.0.bits());
-            uncertain |= unsettled(r, b, doubt.lanes, hit, &t.to_array(), &blas.triangles[i]);
+        if doubt.lanes & !uncertain != 0 {
+            let (hit, ct) = cand.map_or((0, [0.0; 16]), |c| (c.0.bits(), c.1.to_array()));
+            let tri = LeafTri { tri: &blas.triangles[i], instance: inst, primitive: blas.primitive_ids[i] };
+            let closest = Some((accel, &*h));
+            uncertain |= unsettled(r, b, doubt.lanes & !uncertain, (hit, &ct), &t.to_array(), &tri, closest);
         }
         let Some((ok, tt, uu, vv)) = cand else { continue };
         if !ok.any() {
@@ -896,7 +957,7 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
         if alpha && blas.alpha_index[i] != u32::MAX && win != 0 {
             let (ua, va) = (uu.to_array(), vv.to_array());
             for_bits(win, |k| {
-                let mut doubt = false;
+                let mut doubt = uncertain & (1 << k) != 0;
                 if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], r.exact.then_some(&mut doubt)) {
                     win &= !(1 << k);
                 }
@@ -945,7 +1006,8 @@ pub fn leaf_any<S: Simd>(
     let b = g * S::LANES;
     let ray = GroupRay::load(s, r, b);
     let tmax = s.load(&r.tmax[b..]);
-    let mut uncertain = 0u32;
+    // Exact mode: lanes flagged already are not settled (nor counted) again.
+    let mut uncertain = if r.exact { flagged(h, b, S::LANES) } else { 0 };
     let found = match r.gperm[g] {
         MIXED => {
             let pb = &r.perm_bits[g];
@@ -983,9 +1045,11 @@ fn leaf_any_with<S: Simd, P: Pick<S>>(
     for i in first..first + count {
         let mut doubt = Doubt::new(s);
         let cand = woop(s, p, ray, &blas.triangles[i], tmax, s.mask(active), &mut doubt);
-        if doubt.lanes != 0 {
-            let hit = cand.map_or(0, |c| c.0.bits());
-            *uncertain |= unsettled(r, b, doubt.lanes, hit, &tmax.to_array(), &blas.triangles[i]);
+        if doubt.lanes & !*uncertain != 0 {
+            let (hit, ct) = cand.map_or((0, [0.0; 16]), |c| (c.0.bits(), c.1.to_array()));
+            // Any-hit: no closest hit to order against (the key is unused).
+            let tri = LeafTri { tri: &blas.triangles[i], instance: u32::MAX, primitive: blas.primitive_ids[i] };
+            *uncertain |= unsettled(r, b, doubt.lanes & !*uncertain, (hit, &ct), &tmax.to_array(), &tri, None);
         }
         let Some((ok, _, uu, vv)) = cand else { continue };
         let mut hit = ok.bits();
@@ -995,7 +1059,7 @@ fn leaf_any_with<S: Simd, P: Pick<S>>(
         if alpha && blas.alpha_index[i] != u32::MAX {
             let (ua, va) = (uu.to_array(), vv.to_array());
             for_bits(hit, |k| {
-                let mut doubt = false;
+                let mut doubt = *uncertain & (1 << k) != 0;
                 if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], r.exact.then_some(&mut doubt)) {
                     hit &= !(1 << k);
                 }

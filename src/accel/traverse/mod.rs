@@ -123,7 +123,7 @@ pub fn alpha_passes(accel: &Accel, blas: &Blas, i: usize, u: f32, v: f32) -> boo
 pub const ALPHA_DOUBT: f32 = 1.0 / 64.0;
 
 /// [`alpha_passes`]; exact mode (`doubt`): sets it when the alpha is within
-/// [`ALPHA_DOUBT`] of the cutoff.
+/// [`ALPHA_DOUBT`] of the cutoff (and counts the ray, if it was not set).
 #[inline]
 pub fn alpha_passes_doubting(accel: &Accel, blas: &Blas, i: usize, u: f32, v: f32, doubt: Option<&mut bool>) -> bool {
     let Some(&idx) = blas.alpha_index.get(i) else { return true };
@@ -140,7 +140,10 @@ pub fn alpha_passes_doubting(accel: &Accel, blas: &Blas, i: usize, u: f32, v: f3
         }
     }
     if let Some(d) = doubt {
-        *d |= !((alpha - tri.cutoff).abs() > ALPHA_DOUBT);
+        if !*d && !((alpha - tri.cutoff).abs() > ALPHA_DOUBT) {
+            *d = true;
+            crate::exact::note(crate::exact::Fallback::Alpha);
+        }
     }
     alpha >= tri.cutoff
 }

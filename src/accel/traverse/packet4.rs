@@ -209,6 +209,13 @@ impl Packets<'_> {
         Hit { t: h.t[i], instance: h.inst[i], primitive: h.prim[i], u: h.u[i], v: h.v[i] }
     }
 
+    /// What lane `i` brings to a walk it finishes alone: no work yet, and
+    /// whether exact mode flagged it already (so that it is counted once).
+    #[inline(always)]
+    fn cost(&self, i: usize) -> RayCost {
+        RayCost { uncertain: self.hits.uncertain[i], ..RayCost::default() }
+    }
+
     /// Records what lane `i` (of `S::LANES`-wide groups) found alone.
     #[inline(always)]
     fn finished(&mut self, lanes: usize, i: usize, hit: Hit, found: bool, cost: RayCost) {
@@ -220,7 +227,7 @@ impl Packets<'_> {
             (h.t[i], h.inst[i], h.prim[i], h.u[i], h.v[i]) = (hit.t, hit.instance, hit.primitive, hit.u, hit.v);
             h.tcull[i] = super::pad_up(hit.t);
         }
-        h.uncertain[i] |= cost.uncertain;
+        h.uncertain[i] = cost.uncertain;
         if h.track {
             h.nodes[i] += cost.nodes;
             h.tris[i] += cost.triangles;
@@ -282,7 +289,7 @@ impl<S: Simd> PacketVisit<S> for TlasLevel<'_, '_> {
         let (w, ray) = (self.p.world, &self.p.rays[self.p.lanes[i] as usize]);
         let allowance = (w.grow[i], w.slack[i]);
         let mut hit = self.p.hit(i);
-        let mut cost = RayCost::default();
+        let mut cost = self.p.cost(i);
         let found = finish_tlas(s, self.p.accel, ray, &w.pre(i), allowance, node, &mut hit, self.any, &mut cost);
         self.p.finished(S::LANES, i, hit, found, cost);
         self.p.alive[self.g] == 0
@@ -355,9 +362,10 @@ impl<S: Simd> PacketVisit<S> for BlasLevel<'_, '_> {
         let i = self.g * S::LANES + lane;
         let r = self.rays();
         let (pre, slack) = (r.pre(i), r.slack[i]);
+        let ray = &self.p.rays[self.p.lanes[i] as usize];
         let mut hit = self.p.hit(i);
-        let mut cost = RayCost::default();
-        let found = blas_below(s, self.p.accel, self.inst, &pre, slack, node, &mut hit, self.any, &mut cost);
+        let mut cost = self.p.cost(i);
+        let found = blas_below(s, self.p.accel, self.inst, ray, &pre, slack, node, &mut hit, self.any, &mut cost);
         self.p.finished(S::LANES, i, hit, found, cost);
         self.p.alive[self.g] == 0
     }

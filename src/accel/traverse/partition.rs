@@ -25,7 +25,7 @@ use super::super::triangle::intersect_doubting;
 use super::lanes::{near_first, slab_gather, Hits, Soa, MAX_LANES};
 use super::{alpha_passes_doubting, pad_up, TraceHint};
 use crate::accel::{Accel, Hit, Ray, RayCost};
-use crate::exact::settles;
+use crate::exact::{settles, ClosestHit, Doubted};
 use crate::simd::{dispatch, Kernel, Mask, Simd};
 
 /// Rays partition-traversed together at most (longer batches are cut).
@@ -289,7 +289,7 @@ impl Walk<'_> {
             let i = i as usize;
             (h.t[j], h.tcull[j], h.u[j], h.v[j]) = (self.hits.t[i], self.hits.tcull[i], self.hits.u[i], self.hits.v[i]);
             (h.inst[j], h.prim[j], h.occluded[j], h.uncertain[j]) =
-                (self.hits.inst[i], self.hits.prim[i], false, false);
+                (self.hits.inst[i], self.hits.prim[i], false, self.hits.uncertain[i]);
             if h.track {
                 (h.nodes[j], h.tris[j]) = (0, 0);
             }
@@ -312,7 +312,7 @@ impl Walk<'_> {
                     (h.t[j], h.tcull[j], h.u[j], h.v[j]);
                 (self.hits.inst[i], self.hits.prim[i]) = (h.inst[j], h.prim[j]);
             }
-            self.hits.uncertain[i] |= h.uncertain[j];
+            self.hits.uncertain[i] = h.uncertain[j];
             if h.track {
                 self.hits.nodes[i] += h.nodes[j];
                 self.hits.tris[i] += h.tris[j];
@@ -355,11 +355,21 @@ impl Walk<'_> {
                         let tmax = if self.occlusion { pre.tmax } else { h.t[j] };
                         let mut doubt = false;
                         let found = intersect_doubting(&pre, a, b, cc, tmax, &mut doubt);
-                        if doubt
-                            && !(r.world_space
-                                && settles(pre.origin, pre.dir, pre.tmin, tmax, &[a, b, cc], found.is_some()))
-                        {
-                            h.uncertain[j] = true;
+                        if doubt && !h.uncertain[j] {
+                            let tri = [a, b, cc];
+                            let doubted = Doubted {
+                                tri: &tri,
+                                instance: inst,
+                                primitive: blas.primitive_ids[i],
+                                f32_hit: found.map(|f| f.t),
+                            };
+                            let closest = (!self.occlusion && h.inst[j] != u32::MAX).then(|| ClosestHit {
+                                accel,
+                                instance: h.inst[j],
+                                primitive: h.prim[j],
+                                t: tmax,
+                            });
+                            h.uncertain[j] = !settles(&r.space, &r.world_rays[j], tmax, &doubted, closest.as_ref());
                         }
                         if self.occlusion {
                             if let Some(t) = found {

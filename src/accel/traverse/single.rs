@@ -4,12 +4,13 @@
 //! It is the reference every other mode is tested against.
 
 use super::lanes::Doubt;
-use super::tri8::{intersect_lanes, TriRay};
+use super::tri8::{close_lanes, intersect_lanes, TriRay};
 use super::walk8::{walk_below, BoxRay, BoxTest, Visit};
 use super::{alpha_passes_doubting, pad_up};
 use crate::accel::triangle::{EdgeError, RayPre};
 use crate::accel::wide::ChildRef;
 use crate::accel::{Accel, Blas, Hit, Ray, RayCost};
+use crate::exact::{settles, ClosestHit, Doubted, Space};
 use crate::simd::{dispatch, Float, Kernel, Level, Mask, Simd};
 
 /// The SIMD level single rays use at most: eight lanes test a node's eight
@@ -226,21 +227,23 @@ impl<S: Simd> Instances<'_, S> {
             RayPre { edge, ..RayPre::new(&a.to_object(self.ray)) }
         };
         let Some((root, _)) = self.accel.blases[a.blas as usize].wide.root else { return false };
-        self.found = blas_below(self.s, self.accel, inst, &pre, self.slack, root, &mut self.hit, self.any, cost);
+        let (s, accel, ray) = (self.s, self.accel, self.ray);
+        self.found = blas_below(s, accel, inst, ray, &pre, self.slack, root, &mut self.hit, self.any, cost);
         self.found
     }
 }
 
 /// Walks the BLAS of instance `inst` below `start` with the object-space
-/// ray `pre` and cull slack `slack`, updating `hit` (closest) or returning
-/// true at the first hit (`any`). Packet lanes finishing alone call it too
-/// (Embree's hybrid traversal).
+/// ray `pre` (of world ray `world`) and cull slack `slack`, updating `hit`
+/// (closest) or returning true at the first hit (`any`). Packet lanes
+/// finishing alone call it too (Embree's hybrid traversal).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn blas_below<S: Simd>(
     s: S,
     accel: &Accel,
     inst: u32,
+    world: &Ray,
     pre: &RayPre,
     slack: f32,
     start: ChildRef,
@@ -248,16 +251,16 @@ pub(super) fn blas_below<S: Simd>(
     any: bool,
     cost: &mut RayCost,
 ) -> bool {
-    let blas = &accel.blases[accel.instances[inst as usize].blas as usize];
+    let a = &accel.instances[inst as usize];
+    let blas = &accel.blases[a.blas as usize];
     let boxes = BoxRay::new(s, pre, pre.tmin - slack, 0.0);
-    let world = accel.instances[inst as usize].identity;
     let mut tris = Triangles {
         s,
         accel,
         blas,
         tri: TriRay::new(s, pre),
-        pre: world.then_some(pre),
-        exact: pre.edge.is_some(),
+        world,
+        space: pre.edge.is_some().then(|| Space::of(a)),
         tmax: pre.tmax,
         slack,
         inst,
@@ -326,11 +329,11 @@ struct Triangles<'a, S: Simd> {
     accel: &'a Accel,
     blas: &'a Blas,
     tri: TriRay<S>,
-    /// The world-space ray (an identity instance): exact mode settles its
-    /// doubtful tests in f64 on the spot.
-    pre: Option<&'a RayPre>,
-    /// Exact mode (the alpha test reports doubt too).
-    exact: bool,
+    /// The world-space ray.
+    world: &'a Ray,
+    /// Exact mode: where it settles doubtful tests in f64 on the spot (the
+    /// alpha test reports doubt too).
+    space: Option<Space>,
     tmax: f32,
     slack: f32,
     inst: u32,
@@ -361,9 +364,17 @@ impl<S: Simd> Visit for Triangles<'_, S> {
             let active = s.mask((1u32 << lanes) - 1);
             let tmax = if self.any { self.tmax } else { self.hit.t };
             let mut doubt = Doubt::new(s);
-            let hits = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active, &mut doubt, &mut cost.uncertain);
-            if doubt.lanes != 0 && !cost.uncertain {
-                cost.uncertain = self.unsettled(g, tmax, hits.map_or(0, |h| h.0.bits()), doubt.lanes);
+            let hits = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active, &mut doubt);
+            let exact = self.space.is_some();
+            if exact && !cost.uncertain {
+                let (hit, t) = hits.map_or((0, [0.0; 16]), |h| (h.0.bits(), h.1.to_array()));
+                if !self.any && hit.count_ones() > 1 {
+                    doubt.lanes |= close_lanes(hit, &t, &doubt.t_err.to_array());
+                }
+                // Doubtful misses now; doubtful hits in the update order below.
+                if doubt.lanes & !hit != 0 {
+                    cost.uncertain = self.unsettled(g, tmax, 0, &t, doubt.lanes & !hit);
+                }
             }
             if let Some((ok, t, u, v)) = hits {
                 let mut bits = ok.bits();
@@ -372,7 +383,13 @@ impl<S: Simd> Visit for Triangles<'_, S> {
                     let k = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
                     let i = g + k;
-                    let doubt = self.exact.then_some(&mut cost.uncertain);
+                    if exact && doubt.lanes & (1 << k) != 0 && !cost.uncertain {
+                        // Against the closest hit as the lanes before it left it.
+                        let now = if self.any { self.tmax } else { self.hit.t };
+                        let hit = if t[k] <= now { 1 << k } else { 0 };
+                        cost.uncertain = self.unsettled(g, now, hit, &t, 1 << k);
+                    }
+                    let doubt = exact.then_some(&mut cost.uncertain);
                     if self.any {
                         if alpha_passes_doubting(self.accel, blas, i, u[k], v[k], doubt) {
                             self.found = true;
@@ -396,17 +413,30 @@ impl<S: Simd> Visit for Triangles<'_, S> {
 
 impl<S: Simd> Triangles<'_, S> {
     /// Exact mode: whether the f64 test leaves any doubtful lane of leaf
-    /// group `g` unsettled (`crate::exact::settles`; always in object space).
+    /// group `g` unsettled (`crate::exact::settles`; lanes `hit` hit at `t`
+    /// in [tmin, tmax]).
     #[cold]
     #[inline(never)]
-    fn unsettled(&self, g: usize, tmax: f32, hit: u32, doubt: u32) -> bool {
-        let Some(pre) = self.pre else { return true };
+    fn unsettled(&self, g: usize, tmax: f32, hit: u32, t: &[f32; 16], doubt: u32) -> bool {
+        let Some(space) = &self.space else { return false };
+        let h = &self.hit;
+        let closest = (!self.any && h.is_hit()).then_some(ClosestHit {
+            accel: self.accel,
+            instance: h.instance,
+            primitive: h.primitive,
+            t: h.t,
+        });
         let mut bits = doubt;
         while bits != 0 {
             let k = bits.trailing_zeros() as usize;
             bits &= bits - 1;
-            let tri = &self.blas.triangles[g + k];
-            if !crate::exact::settles(pre.origin, pre.dir, pre.tmin, tmax, tri, hit & (1 << k) != 0) {
+            let doubted = Doubted {
+                tri: &self.blas.triangles[g + k],
+                instance: self.inst,
+                primitive: self.blas.primitive_ids[g + k],
+                f32_hit: (hit & (1 << k) != 0).then_some(t[k]),
+            };
+            if !settles(space, self.world, tmax, &doubted, closest.as_ref()) {
                 return true;
             }
         }

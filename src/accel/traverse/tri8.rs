@@ -11,7 +11,7 @@
 use super::lanes::{woop_sheared, Candidates, Doubt};
 use crate::accel::triangle::RayPre;
 use crate::accel::wide::TriangleSoa;
-use crate::simd::{Float, Mask, Simd};
+use crate::simd::Simd;
 
 /// The per-ray constants of the test, splatted: the origin and the shear
 /// in the ray's (kx, ky, kz) frame.
@@ -53,12 +53,8 @@ impl<S: Simd> TriRay<S> {
 /// Tests triangles `first..first + S::LANES` (lanes set in `active`) with
 /// `tmax`; returns the hit lanes with their t, u and v (None: no hit).
 /// Exact mode (`RayPre::edge`): sets `doubt.lanes` where rounding could
-/// have decided a lane's answer, and `tie` when it could have decided the
-/// order of two hit lanes (the leaf takes them in lane order against one
-/// `tmax`, so `woop_sheared`'s check against the closest hit so far does not
-/// see a tie between them).
+/// have decided a lane's answer against `tmin` or `tmax`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 pub fn intersect_lanes<S: Simd>(
     s: S,
     r: &TriRay<S>,
@@ -67,7 +63,6 @@ pub fn intersect_lanes<S: Simd>(
     tmax: f32,
     active: S::M,
     doubt: &mut Doubt<S::F>,
-    tie: &mut bool,
 ) -> Option<Candidates<S>> {
     let c = &soa.coords;
     let mut rel = [[s.splat(0.0); 3]; 3];
@@ -76,17 +71,16 @@ pub fn intersect_lanes<S: Simd>(
             rel[vertex][j] = s.load(&c[r.rows[vertex][j]][first..]) - r.o[j];
         }
     }
-    let hits = woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, s.splat(tmax), active, r.edge, doubt);
-    if let (Some(_), Some((ok, t, _, _))) = (r.edge, hits) {
-        if ok.bits().count_ones() > 1 && close_pair(ok.bits(), &t.to_array(), &doubt.t_err.to_array()) {
-            *tie = true;
-        }
-    }
-    hits
+    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, s.splat(tmax), active, r.edge, doubt)
 }
 
-/// Whether two of the lanes `bits` have t within twice their summed errors.
-fn close_pair(bits: u32, t: &[f32; 16], err: &[f32; 16]) -> bool {
+/// Exact mode: the lanes of `bits` (hits of one leaf group) whose t is
+/// within twice their summed errors `err` of another's. The group is tested
+/// against one `tmax`, so `woop_sheared`'s check against the closest hit
+/// does not see a tie between two of its lanes: rounding could decide
+/// which of them the lane-order update keeps.
+pub fn close_lanes(bits: u32, t: &[f32; 16], err: &[f32; 16]) -> u32 {
+    let mut close = 0;
     let mut rest = bits;
     while rest != 0 {
         let i = rest.trailing_zeros() as usize;
@@ -96,9 +90,9 @@ fn close_pair(bits: u32, t: &[f32; 16], err: &[f32; 16]) -> bool {
             let j = others.trailing_zeros() as usize;
             others &= others - 1;
             if !((t[i] - t[j]).abs() > 2.0 * (err[i] + err[j])) {
-                return true;
+                close |= (1 << i) | (1 << j);
             }
         }
     }
-    false
+    close
 }
