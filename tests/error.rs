@@ -187,7 +187,8 @@ fn the_report_of_a_tiny_scene_has_every_field_and_a_front() {
     let camera = world.scene.cameras[0].clone();
     let dir = std::env::temp_dir().join(format!("raypack-error-report-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let opts = ErrorOptions { width: 24, height: 16, reference_samples: 8, passes: 1, geometry_rays: 100 };
+    let opts =
+        ErrorOptions { width: 24, height: 16, reference_samples: 8, passes: 1, geometry_rays: 100, cancel: None };
     let mut stages = Vec::new();
     let report = error::sweep(&mut world, &camera, "0", &opts, &dir, &mut |s: &str, _, _| {
         if !stages.iter().any(|x| x == s) {
@@ -197,7 +198,7 @@ fn the_report_of_a_tiny_scene_has_every_field_and_a_front() {
     .unwrap();
     assert_eq!(stages, ["reference image", "images", "timing", "geometry"]);
     // The sweep, then the combinations its front suggested (named "a + b").
-    let swept = error::configs(&RenderSettings::default(), 1.0);
+    let swept = error::configs(&RenderSettings::default(), &world.accel.settings, 1.0);
     assert!(report.configs.len() >= swept.len());
     for c in &report.configs[swept.len()..] {
         assert_eq!(c.knob, "front combination");
@@ -221,6 +222,8 @@ fn the_report_of_a_tiny_scene_has_every_field_and_a_front() {
             "psnr",
             "geometry",
             "pareto",
+            "builder",
+            "tlas_builder",
         ] {
             assert!(c.get(key).is_some(), "{key} missing in {c}");
         }
@@ -246,8 +249,14 @@ fn the_report_of_a_tiny_scene_has_every_field_and_a_front() {
     let by_name = |n: &str| report.configs.iter().find(|c| c.name == n).unwrap();
     // Traversal modes change time, never the image.
     assert!(report.configs.iter().filter(|c| c.knob == "traversal mode").all(|c| c.same_image_as_default));
-    // Skipping changes nothing in the image either.
+    // Skipping changes nothing in the image either, nor do the builders
+    // (every BVH gives the same hits).
     assert!(by_name("no skip").same_image_as_default);
+    let builders: Vec<_> = report.configs.iter().filter(|c| c.knob.ends_with("builder")).collect();
+    assert_eq!(builders.len(), 2);
+    assert!(builders.iter().all(|c| c.same_image_as_default));
+    assert_eq!((by_name("builder sbvh").builder.as_str(), by_name("default").builder.as_str()), ("sbvh", "binned"));
+    assert_eq!(by_name("TLAS builder binned").tlas_builder, "binned");
     // Supersampling converges to the (supersampled) reference.
     assert!(by_name("16 samples").flip_mean < by_name("default").flip_mean);
     // PSNR is null exactly where the image equals the reference (FLIP 0);

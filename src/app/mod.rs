@@ -7,7 +7,8 @@
 //! - [`present`]: the present pass and egui drawing on pixels' device;
 //! - [`overlay`]: the egui panels and notices;
 //! - [`fly_camera`]: the camera controller;
-//! - [`loader`]: background loading and drop validation.
+//! - [`loader`]: background loading and drop validation;
+//! - [`report`], [`sweep`]: the Error report panel and its quick sweep.
 
 pub mod fly_camera;
 pub mod jobs;
@@ -16,6 +17,7 @@ pub mod overlay;
 pub mod playback;
 pub mod present;
 pub mod report;
+pub mod sweep;
 pub mod window;
 
 use std::path::{Path, PathBuf};
@@ -42,8 +44,9 @@ pub struct ViewOptions {
     pub frames: Option<u64>,
     /// Write the last presented frame (with the overlay) here on exit.
     pub screenshot: Option<PathBuf>,
-    /// A `raypack bench --error` report for the overlay's Error report section.
-    pub report: Option<raypack::bench::error::ErrorReport>,
+    /// A `raypack bench --error` report for the overlay's Error report
+    /// section, and where it came from.
+    pub report: Option<(raypack::bench::error::ErrorReport, String)>,
 }
 
 /// The `raypack view` command line (also what plain `raypack` runs).
@@ -99,7 +102,10 @@ pub fn run_cli(args: ViewArgs) -> anyhow::Result<()> {
         (None, Some(name)) => name.to_string_lossy().into_owned(),
         _ => "default".to_string(),
     };
-    let report = args.report.as_deref().map(raypack::bench::error::load_report).transpose()?;
+    let report = match args.report.as_deref() {
+        Some(dir) => Some((raypack::bench::error::load_report(dir)?, format!("--report {}", dir.display()))),
+        None => None,
+    };
     run(ViewOptions {
         scene,
         embedded,

@@ -20,6 +20,7 @@ use raypack::render::{
 
 use super::loader::LoadStatus;
 use super::playback::{Playback, SPEEDS};
+use super::sweep::SweepStatus;
 
 /// Everything the user can change from the overlay or the keyboard.
 #[derive(Clone, Debug, PartialEq)]
@@ -40,6 +41,9 @@ pub enum Command {
     CopyCamera,
     /// Rebuild the scene's BLASes with this builder (in the background).
     Rebuild(Builder),
+    /// Start a quick `bench --error` sweep of the view (in the background).
+    QuickSweep,
+    CancelSweep,
     Quit,
 }
 
@@ -84,6 +88,8 @@ pub struct Facts<'a> {
     pub present_ms: f64,
     /// The last posing of the world at the animation's time.
     pub update: Option<&'a FrameUpdate>,
+    /// The quick sweep running, if any.
+    pub sweep: Option<&'a SweepStatus>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -189,8 +195,10 @@ pub struct Overlay {
     pub perf: Perf,
     /// The camera options last copied, shown under Camera.
     pub copied: Option<String>,
-    /// The `--report` given to the viewer (see `report::ui`).
-    pub report: Option<raypack::bench::error::ErrorReport>,
+    /// The report shown in the Error report section (see `report::ui`):
+    /// the `--report` given to the viewer, or the last quick sweep's; and
+    /// where it came from.
+    pub report: Option<(raypack::bench::error::ErrorReport, String)>,
 }
 
 impl Overlay {
@@ -253,15 +261,21 @@ impl Overlay {
                     egui::CollapsingHeader::new("Scene").show(ui, |ui| scene(ui, facts, &mut commands));
                     egui::CollapsingHeader::new("Keys").show(ui, |ui| keys(ui, facts.keys));
                 });
-            if let Some(r) = &self.report {
-                egui::Window::new("Error report")
-                    .default_pos([room.max.x - 380.0, room.min.y])
-                    .default_width(360.0)
-                    .max_height(room.height() - 32.0)
-                    .constrain_to(room)
-                    .vscroll(true)
-                    .show(ui.ctx(), |ui| super::report::ui(ui, r));
-            }
+            egui::Window::new("Error report")
+                .default_pos([room.max.x - 380.0, room.min.y])
+                .default_width(360.0)
+                .default_open(self.report.is_some())
+                .max_height(room.height() - 32.0)
+                .constrain_to(room)
+                .vscroll(true)
+                .show(ui.ctx(), |ui| {
+                    super::report::sweep_control(ui, facts.sweep, &mut commands);
+                    if let Some((r, source)) = &self.report {
+                        ui.separator();
+                        ui.weak(source);
+                        super::report::ui(ui, r);
+                    }
+                });
         }
         commands
     }

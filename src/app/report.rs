@@ -1,11 +1,43 @@
-//! The overlay's "Error report" section: the last `raypack bench --error`
-//! report given with `raypack view --report DIR`: its winners, the Pareto
-//! plot (log10 frame time against log10 mean FLIP) and every configuration.
+//! The overlay's "Error report" section: a `raypack bench --error` report
+//! (given with `raypack view --report DIR`, or the last quick sweep of the
+//! view, `sweep`): its winners, the Pareto plot (log10 frame time against
+//! log10 mean FLIP) and every configuration; and the quick sweep's control.
 
 use egui::Ui;
 use egui_plot::{Line, Plot, PlotPoints, Points};
 
-use raypack::bench::error::ErrorReport;
+use raypack::bench::error::{ErrorOptions, ErrorReport};
+
+use super::overlay::Command;
+use super::sweep::SweepStatus;
+
+/// The quick sweep's button, or its progress and a cancel button while it runs.
+pub fn sweep_control(ui: &mut Ui, running: Option<&SweepStatus>, commands: &mut Vec<Command>) {
+    match running {
+        None => {
+            let q = ErrorOptions::quick();
+            let hint = format!(
+                "bench --error of this camera and scene at {}x{}, {} reference samples per pixel, {} timed pass, \
+                 in the background (the report replaces the one shown)",
+                q.width, q.height, q.reference_samples, q.passes
+            );
+            if ui.button("Quick sweep of this view").on_hover_text(hint).clicked() {
+                commands.push(Command::QuickSweep);
+            }
+        }
+        Some(s) => {
+            ui.horizontal(|ui| {
+                ui.spinner();
+                let what = if s.cancelling { "cancelling" } else { &s.stage };
+                ui.label(format!("{what} {}/{} ({:.0} s)", s.done, s.total, s.started.elapsed().as_secs_f64()));
+            });
+            ui.add(egui::ProgressBar::new(s.done as f32 / s.total.max(1) as f32));
+            if !s.cancelling && ui.button("Cancel sweep").clicked() {
+                commands.push(Command::CancelSweep);
+            }
+        }
+    }
+}
 
 pub fn ui(ui: &mut Ui, r: &ErrorReport) {
     ui.label(format!(

@@ -25,6 +25,7 @@ use winit::keyboard::PhysicalKey;
 use winit::window::{Window, WindowId};
 
 use raypack::accel::AccelStats;
+use raypack::bench::error::ErrorOptions;
 use raypack::config::{Action, Config, LightConfig};
 use raypack::render::{DebugView, Frame, FrameUpdate, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
 use raypack::scene::{Camera, Light, Scene, HEADLIGHT_NAME};
@@ -35,6 +36,7 @@ use super::loader::{self, Loader};
 use super::overlay::{self, Command, Controls, Facts, Level, Overlay, Refinement};
 use super::playback::Playback;
 use super::present::{EguiFrame, PresentParams, Presenter, FRAME_FORMAT};
+use super::sweep::{self, Outcome, QuickSweep};
 use super::ViewOptions;
 
 /// Sent by worker threads to wake the event loop.
@@ -109,6 +111,9 @@ pub struct App {
     plan_key: (u64, RenderSettings),
     tracer: Tracer,
     loader: Loader,
+    /// The quick sweep of the view running in the background, if any.
+    sweep: Option<QuickSweep>,
+    wake: Arc<dyn Fn() + Send + Sync>,
     dialog: Option<Receiver<Option<PathBuf>>>,
     overlay: Overlay,
     auto: AutoScale,
@@ -162,7 +167,7 @@ impl App {
             })
         };
         let tracer = Tracer::new(config.view.threads, wake.clone()).map_err(|e| anyhow!(e))?;
-        let mut loader = Loader::new(wake);
+        let mut loader = Loader::new(wake.clone());
         let now = Instant::now();
         let mut overlay = Overlay::new(config.view.overlay, now);
         overlay.report = report;
@@ -224,6 +229,8 @@ impl App {
             controls,
             tracer,
             loader,
+            sweep: None,
+            wake,
             dialog: None,
             overlay,
             // A view that has not moved yet is still: the first frames are at full scale.
@@ -816,8 +823,54 @@ impl App {
                 let label = self.current.path.clone().unwrap_or_else(|| PathBuf::from("default"));
                 self.loader.rebuild(label, scene, self.config.bvh.settings());
             }
+            Command::QuickSweep => self.start_sweep(),
+            Command::CancelSweep => {
+                if let Some(s) = &mut self.sweep {
+                    s.cancel();
+                    log::info!("quick sweep: cancelling");
+                }
+            }
             Command::Quit => self.quit(event_loop),
         }
+    }
+
+    /// Starts a quick `bench --error` sweep of the scene as shown (its
+    /// lights as set) from the camera as it is, unless one runs already.
+    fn start_sweep(&mut self) {
+        if self.sweep.is_some() {
+            return;
+        }
+        let scene = self.current.world.scene.clone();
+        let dir = sweep::default_dir();
+        log::info!("quick sweep of the view: {} into {}", scene.name, dir.display());
+        let opts = ErrorOptions::quick();
+        let camera = self.fly.camera().clone();
+        let build = self.current.world.accel.settings;
+        self.sweep = Some(QuickSweep::start(scene, build, camera, opts, dir, self.wake.clone()));
+    }
+
+    /// Shows a finished quick sweep's report, or says why there is none.
+    fn collect_sweep(&mut self) {
+        let Some(s) = &mut self.sweep else { return };
+        let Some(outcome) = s.poll() else { return };
+        let dir = s.dir.clone();
+        self.sweep = None;
+        match outcome {
+            Outcome::Report(report) => {
+                log::info!("quick sweep done: {} configurations, written to {}", report.configs.len(), dir.display());
+                let source = format!("quick sweep of the view ({}), {}", report.scene, dir.display());
+                self.overlay.report = Some((*report, source));
+            }
+            Outcome::Cancelled => {
+                log::info!("quick sweep cancelled");
+                self.overlay.notify(Level::Warning, "the quick sweep was cancelled");
+            }
+            Outcome::Failed(e) => {
+                log::error!("quick sweep failed: {e}");
+                self.overlay.notify(Level::Error, format!("the quick sweep failed: {e}"));
+            }
+        }
+        self.request_redraw();
     }
 
     /// Writes the screenshot (if asked for) and ends the loop.
@@ -886,6 +939,7 @@ impl App {
             last_redraw,
             playback,
             last_update,
+            sweep,
             ..
         } = self;
         let Some(gfx) = gfx.as_mut() else { return };
@@ -910,6 +964,7 @@ impl App {
             input_latency: *input_latency,
             present_ms: last_redraw.as_secs_f64() * 1e3,
             update: last_update.as_ref(),
+            sweep: sweep.as_ref().map(QuickSweep::status),
         };
         let input = gfx.egui_state.take_egui_input(&gfx.window);
         let mut commands = Vec::new();
@@ -1097,6 +1152,7 @@ impl ApplicationHandler<Wake> for App {
         self.handle_drops();
         self.collect_dialog();
         self.collect_load();
+        self.collect_sweep();
         self.tick_camera(now);
         self.collect_frame(now);
         self.sync_controls(now);
@@ -1112,7 +1168,8 @@ impl ApplicationHandler<Wake> for App {
             // Keep integrating the movement (or the animation's clock).
             soonest(now + Duration::from_millis(8));
         }
-        if self.loader.status().is_some() {
+        if self.loader.status().is_some() || self.sweep.is_some() {
+            // Keep the progress (and the elapsed time) moving.
             soonest(now + Duration::from_millis(250));
         }
         if self.controls.view.auto_scale && now.duration_since(self.last_motion) < MOVING_GRACE {

@@ -526,6 +526,7 @@ fn run_error(args: &BenchArgs, width: u32, height: u32) -> Result<()> {
         reference_samples: args.reference_samples,
         passes: args.passes,
         geometry_rays: args.geometry_rays.max(1),
+        cancel: None,
     };
     let scenes = scene_paths(args);
     let many = scenes.len() > 1;

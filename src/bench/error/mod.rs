@@ -1,5 +1,6 @@
-//! Run time against error (`raypack bench --error`): every knob of the
-//! renderer swept one at a time from the defaults, each configuration
+//! Run time against error (`raypack bench --error`, and the viewer's quick
+//! sweep of its view): every knob of the renderer and of the BVH builders
+//! swept one at a time from the defaults, each configuration
 //! timed (medians of interleaved passes) and compared with a reference
 //! image (the renderer on exact f64 geometry at high supersampling, see
 //! `reference::render`) by FLIP and PSNR, and its rays with the f64
@@ -13,10 +14,13 @@ pub mod plot;
 pub mod summary;
 
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
+use crate::accel::{BuildSettings, Builder, TlasBuilder};
 use crate::reference::Reference;
 use crate::render::{render_samples, with_queries, Frame, Mode, RayKind, RenderSettings, SpawnOffset, World};
 use crate::scene::Camera;
@@ -48,13 +52,38 @@ pub struct ErrorOptions {
     /// Rays per kind compared with the reference per configuration (every
     /// n-th ray of the set).
     pub geometry_rays: usize,
+    /// Set to stop the sweep: it then ends with [`Cancelled`] at its next
+    /// step (a configuration's image, timing pass or measure; the
+    /// reference image once it is done).
+    pub cancel: Option<Arc<AtomicBool>>,
 }
 
 impl Default for ErrorOptions {
     fn default() -> Self {
-        ErrorOptions { width: 480, height: 270, reference_samples: 64, passes: 3, geometry_rays: 2000 }
+        ErrorOptions { width: 480, height: 270, reference_samples: 64, passes: 3, geometry_rays: 2000, cancel: None }
     }
 }
+
+impl ErrorOptions {
+    /// The viewer's quick sweep: 160x90, 4 reference samples per pixel, one
+    /// timed pass, 200 rays per kind against the f64 reference.
+    pub fn quick() -> ErrorOptions {
+        ErrorOptions { width: 160, height: 90, reference_samples: 4, passes: 1, geometry_rays: 200, cancel: None }
+    }
+
+    /// Err([`Cancelled`]) once `cancel` is set.
+    fn check(&self) -> Result<()> {
+        match &self.cancel {
+            Some(c) if c.load(Ordering::Relaxed) => Err(Cancelled.into()),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// A sweep stopped through [`ErrorOptions::cancel`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("the sweep was cancelled")]
+pub struct Cancelled;
 
 /// One configuration: render settings, supersampling and resolution scale.
 #[derive(Clone, Debug, Serialize)]
@@ -69,17 +98,41 @@ pub struct Config {
     pub scale: f32,
     /// `--no-skip` also walks the TLAS for a lone instance.
     pub no_skip: bool,
+    /// Traced on BVHs of this BLAS / TLAS builder (None: the world's own).
+    pub builder: Option<Builder>,
+    pub tlas_builder: Option<TlasBuilder>,
 }
 
 impl Config {
     fn new(name: impl Into<String>, knob: &str, settings: RenderSettings) -> Config {
-        Config { name: name.into(), knob: knob.into(), settings, samples: 1, scale: 1.0, no_skip: false }
+        Config {
+            name: name.into(),
+            knob: knob.into(),
+            settings,
+            samples: 1,
+            scale: 1.0,
+            no_skip: false,
+            builder: None,
+            tlas_builder: None,
+        }
+    }
+
+    /// The BVH settings it traces: `own`'s, with its builders.
+    fn build(&self, own: &BuildSettings) -> BuildSettings {
+        BuildSettings {
+            builder: self.builder.unwrap_or(own.builder),
+            tlas_builder: self.tlas_builder.unwrap_or(own.tlas_builder),
+            ..*own
+        }
     }
 }
 
-/// The configurations swept for a scene of bounding-box diagonal `diag`:
-/// one knob at a time from `base`, then a few combinations.
-pub fn configs(base: &RenderSettings, diag: f32) -> Vec<Config> {
+/// The configurations swept for a scene of bounding-box diagonal `diag`
+/// whose BVHs were built with `build`: one knob at a time from `base` (and
+/// from `build`'s builders), then a few combinations. Texture filtering
+/// is not a knob: it is each texture's glTF sampler, at the level of
+/// detail the ray cones give.
+pub fn configs(base: &RenderSettings, build: &BuildSettings, diag: f32) -> Vec<Config> {
     let mut out = vec![Config::new("default", "default", base.clone())];
     for kind in RayKind::ALL {
         for mode in Mode::ALL {
@@ -116,6 +169,15 @@ pub fn configs(base: &RenderSettings, diag: f32) -> Vec<Config> {
     });
     // Exact mode: same image but where f32 rounding decided a hit; its cost.
     out.push(Config::new("exact", "exact mode", RenderSettings { exact: true, ..base.clone() }));
+    // The builders: the same hits (every BVH is exact), other times.
+    for builder in Builder::ALL.into_iter().filter(|&b| b != build.builder) {
+        let c = Config::new(format!("builder {}", builder.name()), "BLAS builder", base.clone());
+        out.push(Config { builder: Some(builder), ..c });
+    }
+    for tlas in TlasBuilder::ALL.into_iter().filter(|&b| b != build.tlas_builder) {
+        let c = Config::new(format!("TLAS builder {}", tlas.name()), "TLAS builder", base.clone());
+        out.push(Config { tlas_builder: Some(tlas), ..c });
+    }
     // Combinations: anti-aliasing paid for by resolution or depth.
     out.push(Config { scale: 0.5, samples: 4, ..Config::new("scale 0.5 + 4 samples", "combination", base.clone()) });
     out.push(Config {
@@ -133,6 +195,11 @@ pub struct ConfigResult {
     pub settings: RenderSettings,
     pub samples: u32,
     pub scale: f32,
+    /// The BVH builders it traced with (BLAS, TLAS).
+    #[serde(default)]
+    pub builder: String,
+    #[serde(default)]
+    pub tlas_builder: String,
     /// Median wall time of the whole (supersampled) frame, and its share
     /// spent tracing rays.
     pub frame_ms: f64,
@@ -283,16 +350,18 @@ pub fn sweep(
     let base = RenderSettings { width: opts.width, height: opts.height, ..RenderSettings::default() };
     let b = world.scene.bounds();
     let diag = if b.is_empty() { 1.0 } else { b.diagonal().length() };
-    let configs = configs(&base, diag);
+    let configs = configs(&base, &world.accel.settings, diag);
 
     // The reference's scene is the world's (a clone: the sweep mutates the
     // world's accel flags, never the scene).
     let scene = world.scene.clone();
     let reference = Reference::new(&scene, true);
+    opts.check()?;
     let (reference_frame, reference_ms) = reference_image(world, &reference, camera, &base, opts, progress);
     reference_frame.save_png(&dir.join("reference.png"), 1.0).context("cannot write reference.png")?;
 
-    let mut run = Run { world, camera, reference: &reference, reference_frame: &reference_frame, opts, dir };
+    let mut run =
+        Run { world, rebuilt: Vec::new(), camera, reference: &reference, reference_frame: &reference_frame, opts, dir };
     let (mut results, images) = run.measure(&configs, None, progress)?;
     // Combinations the front suggests: its time savers with its error
     // reducers, measured the same way (their passes interleave among
@@ -333,6 +402,7 @@ pub fn sweep(
         sets.iter().map(measure).collect()
     };
     let (bench_rays, bench_rays_exact) = (bench_measure(false), bench_measure(true));
+    opts.check()?;
 
     let report = ErrorReport {
         scene: world.scene.name.clone(),
@@ -368,6 +438,9 @@ pub fn load_report(dir: &Path) -> Result<ErrorReport> {
 /// What `sweep` measures every configuration against.
 struct Run<'a> {
     world: &'a mut World,
+    /// The world's scene with BVHs of other builders, built when a
+    /// configuration first asks for them.
+    rebuilt: Vec<World>,
     camera: &'a Camera,
     reference: &'a Reference<'a>,
     reference_frame: &'a Frame,
@@ -376,6 +449,23 @@ struct Run<'a> {
 }
 
 impl Run<'_> {
+    /// The world configuration `c` traces: the sweep's, or one of its scene
+    /// with BVHs of `c`'s builders.
+    fn world_for(&mut self, c: &Config) -> &mut World {
+        let build = c.build(&self.world.accel.settings);
+        if build == self.world.accel.settings {
+            return self.world;
+        }
+        let i = match self.rebuilt.iter().position(|w| w.accel.settings == build) {
+            Some(i) => i,
+            None => {
+                self.rebuilt.push(World::new(self.world.scene.clone(), &build));
+                self.rebuilt.len() - 1
+            }
+        };
+        &mut self.rebuilt[i]
+    }
+
     /// Images, times, image and geometric error of `configs`: one untimed
     /// pass per configuration gives its image, then `passes` timed rounds
     /// over all of them, the starting one rotating. `default_image`: the
@@ -386,19 +476,21 @@ impl Run<'_> {
         default_image: Option<&Frame>,
         progress: Progress,
     ) -> Result<(Vec<ConfigResult>, Vec<Frame>)> {
-        let (world, camera, opts) = (&mut *self.world, self.camera, self.opts);
+        let (camera, opts) = (self.camera, self.opts);
         let n = configs.len();
         let mut images = Vec::with_capacity(n);
         for (i, c) in configs.iter().enumerate() {
-            images.push(render_config(world, camera, c, opts).0);
+            opts.check()?;
+            images.push(render_config(self.world_for(c), camera, c, opts).0);
             progress("images", i as u64 + 1, n as u64);
         }
         let mut times = vec![Vec::new(); n];
         let total = (opts.passes.max(1) * n) as u64;
         for p in 0..opts.passes.max(1) {
             for k in 0..n {
+                opts.check()?;
                 let i = (k + p) % n;
-                let (_, stats) = render_config(world, camera, &configs[i], opts);
+                let (_, stats) = render_config(self.world_for(&configs[i]), camera, &configs[i], opts);
                 let b = stats.breakdown();
                 times[i].push((b.frame_ms, b.trace_ms));
                 progress("timing", (p * n + k) as u64 + 1, total);
@@ -407,11 +499,15 @@ impl Run<'_> {
         let default_image = default_image.unwrap_or(&images[0]);
         let mut results = Vec::with_capacity(n);
         for (i, c) in configs.iter().enumerate() {
+            opts.check()?;
             let (err, map) = image::compare(self.reference_frame, &images[i]);
             let file = format!("maps/{}.png", slug(&c.name));
             image::save_map(&map, opts.width, opts.height, &self.dir.join(&file))
                 .with_context(|| format!("cannot write {file}"))?;
-            let geometry = config_geometry(world, self.reference, camera, c, opts);
+            let reference = self.reference;
+            let world = self.world_for(c);
+            let build = world.accel.settings;
+            let geometry = config_geometry(world, reference, camera, c, opts);
             progress("geometry", i as u64 + 1, n as u64);
             let mut frame: Vec<f64> = times[i].iter().map(|t| t.0).collect();
             let mut trace: Vec<f64> = times[i].iter().map(|t| t.1).collect();
@@ -421,6 +517,8 @@ impl Run<'_> {
                 settings: scaled(c, opts),
                 samples: c.samples,
                 scale: c.scale,
+                builder: build.builder.name().into(),
+                tlas_builder: build.tlas_builder.name().into(),
                 frame_ms: median(&mut frame),
                 trace_ms: median(&mut trace),
                 flip_mean: err.flip_mean,
@@ -471,7 +569,7 @@ pub fn suggest(configs: &[Config], results: &[ConfigResult]) -> Vec<Config> {
 }
 
 /// `a` with what `b` changes from `base` (settings field by field,
-/// samples, scale, no-skip) also changed.
+/// samples, scale, no-skip, builders) also changed.
 fn combine(base: &Config, a: &Config, b: &Config, name: String) -> Option<Config> {
     let (Ok(serde_json::Value::Object(mut va)), Ok(serde_json::Value::Object(vb)), Ok(serde_json::Value::Object(v0))) =
         (serde_json::to_value(&a.settings), serde_json::to_value(&b.settings), serde_json::to_value(&base.settings))
@@ -491,6 +589,8 @@ fn combine(base: &Config, a: &Config, b: &Config, name: String) -> Option<Config
         samples: if b.samples != base.samples { b.samples } else { a.samples },
         scale: if b.scale != base.scale { b.scale } else { a.scale },
         no_skip: a.no_skip || b.no_skip,
+        builder: b.builder.or(a.builder),
+        tlas_builder: b.tlas_builder.or(a.tlas_builder),
     })
 }
 
@@ -519,6 +619,8 @@ mod tests {
             settings: c.settings.clone(),
             samples: c.samples,
             scale: c.scale,
+            builder: "binned".into(),
+            tlas_builder: "cluster".into(),
             frame_ms,
             trace_ms: frame_ms / 2.0,
             flip_mean,
@@ -535,7 +637,7 @@ mod tests {
 
     #[test]
     fn the_front_suggests_savers_combined_with_reducers() {
-        let c = configs(&RenderSettings::default(), 10.0);
+        let c = configs(&RenderSettings::default(), &BuildSettings::default(), 10.0);
         let by = |n: &str| c.iter().find(|k| k.name == n).unwrap();
         let results = vec![
             result(by("default"), 100.0, 0.02, true),
@@ -545,11 +647,13 @@ mod tests {
             result(by("depth 5"), 110.0, 0.019, false),
             result(by("4 samples"), 400.0, 0.008, false),
             result(by("16 samples"), 1600.0, 0.004, false),
+            result(by("builder sbvh"), 80.0, 0.02, true), // same image: not a saver
         ];
         let s = suggest(&c, &results);
         let names: Vec<&str> = s.iter().map(|k| k.name.as_str()).collect();
         // "scale 0.5 + 4 samples" is swept already.
         assert_eq!(names, ["scale 0.5 + depth 5", "no shadows + depth 5", "no shadows + 4 samples"]);
+        assert!(s.iter().all(|k| k.builder.is_none() && k.tlas_builder.is_none()));
         let k = &s[0];
         assert_eq!((k.scale, k.samples, k.settings.max_depth), (0.5, 1, 5));
         let k = &s[2];
@@ -559,7 +663,8 @@ mod tests {
     #[test]
     fn every_knob_is_swept_once_from_the_defaults() {
         let base = RenderSettings::default();
-        let c = configs(&base, 10.0);
+        let build = BuildSettings::default();
+        let c = configs(&base, &build, 10.0);
         assert_eq!(c[0].name, "default");
         let names: Vec<&str> = c.iter().map(|c| c.name.as_str()).collect();
         let mut unique = names.clone();
@@ -569,9 +674,18 @@ mod tests {
         // Each one-knob configuration differs from the defaults in one place.
         for k in c.iter().filter(|k| k.knob != "combination" && k.knob != "default") {
             let d = Config::new("", "", base.clone());
-            let differs = (k.settings != d.settings) as u32 + (k.samples != 1) as u32 + (k.scale != 1.0) as u32;
+            let differs = (k.settings != d.settings) as u32
+                + (k.samples != 1) as u32
+                + (k.scale != 1.0) as u32
+                + (k.build(&build) != build) as u32;
             assert_eq!(differs, 1, "{}", k.name);
         }
+        // Each builder other than the world's, BLAS and TLAS.
+        assert_eq!(c.iter().find(|k| k.name == "builder sbvh").and_then(|k| k.builder), Some(Builder::Sbvh));
+        let tlas = c.iter().find(|k| k.name == "TLAS builder binned").and_then(|k| k.tlas_builder);
+        assert_eq!(tlas, Some(TlasBuilder::Binned));
+        let sbvh = BuildSettings { builder: Builder::Sbvh, ..build };
+        assert!(configs(&base, &sbvh, 10.0).iter().any(|k| k.name == "builder binned"));
         assert!(c.iter().any(|k| matches!(k.settings.spawn_offset, SpawnOffset::Fixed(e) if (e - 1e-2).abs() < 1e-8)));
         assert_eq!(slug("offset 1e-3 scene"), "offset-1e-3-scene");
     }
