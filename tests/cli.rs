@@ -4,6 +4,8 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+mod resources;
+
 use raypack::accel::build::MAX_DEPTH;
 use raypack::accel::traverse::single;
 use raypack::accel::{BuildSettings, TlasBuilder};
@@ -663,6 +665,68 @@ fn render_time_poses_the_swarm_and_a_still_scene_rebuilds_nothing() {
     assert!(v["animation"].is_null() && v["updates"]["updates"].as_u64() == Some(0), "{v}");
 }
 
+/// A skinned scene posed at a time: its mesh deformed and its BLAS
+/// refitted, in `stats` and in `render --json`.
+#[test]
+fn a_skinned_scene_reports_its_refits() {
+    let out = tmp("skin.png");
+    let Some(skin) = resources::scene_file("SimpleSkin/glTF/SimpleSkin.gltf") else { return };
+    let o = raypack(&["stats", skin.to_str().unwrap(), "--time", "1"]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stdout.contains("deformed meshes: 1 (1 skinned, 0 with morph targets)"), "{stdout}");
+    assert!(stdout.contains("TLAS refits 1, BLAS refits 1, BLAS rebuilds 0)"), "{stdout}");
+    assert!(
+        stdout.contains("pose: 0 instances moved, TLAS refitted, 1 meshes deformed (1 BLAS refits, 0 rebuilds)"),
+        "{stdout}"
+    );
+    let json = tmp("skin.json");
+    let o = raypack(&[
+        "render",
+        skin.to_str().unwrap(),
+        "--time",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--width",
+        "16",
+        "--height",
+        "16",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["refit_ms"].as_f64().is_some_and(|ms| ms > 0.0), "{v}");
+    assert_eq!(v["animation"]["meshes_deformed"].as_u64(), Some(1), "{v}");
+    assert_eq!(v["animation"]["blas_refits"].as_u64(), Some(1), "{v}");
+    assert_eq!(v["updates"]["blas_refits"].as_u64(), Some(1), "{v}");
+    // bench --deform plays each animation's loop frame by frame.
+    let o = raypack(&[
+        "bench",
+        "--deform",
+        skin.to_str().unwrap(),
+        "--fps",
+        "4",
+        "--width",
+        "24",
+        "--height",
+        "16",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stdout.contains("SimpleSkin.gltf \"animation 0\": 22 frames of 8 triangles"), "{stdout}");
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(rows[0]["frames"].as_u64(), Some(22), "{rows}");
+    assert_eq!(rows[0]["identical"].as_bool(), Some(true), "{rows}");
+    assert!(rows[0]["max_degradation"].as_f64().is_some_and(|d| d > 1.0), "the strip bends: {rows}");
+    // A scene without skins or morph targets is refused.
+    let o = raypack(&["bench", "--deform", "default", "--width", "8", "--height", "8"]);
+    assert!(!o.status.success() && text(&o).1.contains("no skinned or morphed meshes"), "{}", text(&o).1);
+}
+
 #[test]
 fn time_and_animation_options_are_checked() {
     let out = tmp("bad-time.png");
@@ -681,7 +745,12 @@ fn time_and_animation_options_are_checked() {
     let (stdout, stderr) = text(&o);
     assert!(o.status.success(), "{stderr}");
     assert!(stdout.contains("animations: 0 \"orbits\" (20.00 s)"), "{stdout}");
-    assert!(stdout.contains("updates: 1 (instances moved 4000, TLAS rebuilds 1)"), "{stdout}");
+    assert!(
+        stdout.contains(
+            "updates: 1 (instances moved 4000, TLAS rebuilds 1, TLAS refits 0, BLAS refits 0, BLAS rebuilds 0)"
+        ),
+        "{stdout}"
+    );
     // raycast --write-rays at a time: the rays of the posed swarm differ from those at rest.
     let (a, b) = (tmp("rays0.bin"), tmp("rays1.bin"));
     for (file, time) in [(&a, "0"), (&b, "3")] {

@@ -369,7 +369,8 @@ fn modes_match_single_at_animation_times() {
             let u = w.set_time(0, t);
             world_case(&format!("{name} t={t} ({} moved)", u.moved), &w, random, 0xa11 + k as u64);
         }
-        assert!(w.accel.updates.tlas_rebuilds > 0, "{name}: never moved");
+        let u = w.accel.updates;
+        assert!(u.tlas_rebuilds + u.tlas_refits > 0, "{name}: never moved");
     }
 }
 

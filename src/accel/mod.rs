@@ -22,7 +22,7 @@ use rayon::prelude::*;
 pub use blas::Blas;
 pub use build::{BuildSettings, Builder, TlasBuilder};
 pub use bvh::{BvhStats, Node};
-pub use dynamic::{InstanceUpdate, UpdateCounters};
+pub use dynamic::{BlasRebuilds, InstanceUpdate, SceneUpdate, UpdateCounters};
 pub use ray::{Hit, Ray, RayCost};
 pub use refit::{RefitError, TlasUpdate};
 pub use tlas::{AccelInstance, Tlas};
@@ -49,7 +49,8 @@ pub struct Accel {
     pub blas_build_time: Duration,
     /// What the BVHs were built with.
     pub settings: BuildSettings,
-    /// What the updates since the build changed (`set_instance_transforms`).
+    /// What the updates since the build changed (`set_instance_transforms`,
+    /// `follow_scene`, `refit_mesh`, `replace_blas`).
     pub updates: UpdateCounters,
 }
 

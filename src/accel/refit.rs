@@ -8,6 +8,7 @@
 
 use glam::Vec3;
 use rayon::prelude::*;
+use serde::Serialize;
 
 use super::blas::Blas;
 use super::bvh::{refit, sah_cost};
@@ -127,7 +128,8 @@ impl Tlas {
 }
 
 /// What `Accel::update_tlas` did.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum TlasUpdate {
     /// Boxes refitted, quality within `TLAS_REBUILD_RATIO`.
     Refitted,
@@ -143,6 +145,7 @@ impl Accel {
     pub fn refit_mesh(&mut self, mesh: usize, positions: &[Vec3]) -> Result<TlasUpdate, RefitError> {
         let meshes = self.blases.len();
         self.blases.get_mut(mesh).ok_or(RefitError::NoMesh { mesh, meshes })?.refit(positions)?;
+        self.updates.blas_refits += 1;
         Ok(self.mesh_changed(mesh))
     }
 
@@ -152,6 +155,7 @@ impl Accel {
     pub fn replace_blas(&mut self, mesh: usize, blas: Blas) -> Result<TlasUpdate, RefitError> {
         let meshes = self.blases.len();
         *self.blases.get_mut(mesh).ok_or(RefitError::NoMesh { mesh, meshes })? = blas;
+        self.updates.blas_rebuilds += 1;
         Ok(self.mesh_changed(mesh))
     }
 
@@ -184,8 +188,12 @@ impl Accel {
         } else {
             TlasUpdate::Rebuilt
         };
-        if update == TlasUpdate::Rebuilt {
-            self.tlas = Tlas::build(&self.instances, &ids, &self.settings);
+        match update {
+            TlasUpdate::Rebuilt => {
+                self.tlas = Tlas::build(&self.instances, &ids, &self.settings);
+                self.updates.tlas_rebuilds += 1;
+            }
+            TlasUpdate::Refitted => self.updates.tlas_refits += 1,
         }
         self.set_tlas_constants();
         update

@@ -16,6 +16,7 @@ pub mod loader;
 pub mod overlay;
 pub mod playback;
 pub mod present;
+pub mod rebuilds;
 pub mod report;
 pub mod sweep;
 pub mod window;

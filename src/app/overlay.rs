@@ -584,16 +584,13 @@ fn animation(ui: &mut Ui, p: &mut Playback, facts: &Facts<'_>) {
     let end = p.duration().max(1e-3);
     ui.add(egui::Slider::new(&mut p.time, 0.0..=end).text("time (s)").fixed_decimals(2));
     if let Some(u) = facts.update {
-        ui.weak(format!(
-            "last update: {} instances moved, scene {:.2} ms, TLAS {} {:.2} ms",
-            u.moved,
-            u.update.as_secs_f64() * 1e3,
-            if u.tlas_rebuilt { "rebuilt" } else { "kept" },
-            u.rebuild.as_secs_f64() * 1e3
-        ));
+        ui.weak(format!("last update: {}", u.summary()));
     }
     let c = facts.accel.updates;
-    ui.weak(format!("since load: {} updates, {} TLAS rebuilds", c.updates, c.tlas_rebuilds));
+    ui.weak(format!(
+        "since load: {} updates, TLAS {} rebuilds / {} refits, BLAS {} refits / {} rebuilds",
+        c.updates, c.tlas_rebuilds, c.tlas_refits, c.blas_refits, c.blas_rebuilds
+    ));
 }
 
 fn scene(ui: &mut Ui, facts: &Facts<'_>, commands: &mut Vec<Command>) {

@@ -24,7 +24,7 @@ use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoopProxy};
 use winit::keyboard::PhysicalKey;
 use winit::window::{Window, WindowId};
 
-use raypack::accel::AccelStats;
+use raypack::accel::{AccelStats, BlasRebuilds};
 use raypack::bench::error::ErrorOptions;
 use raypack::config::{Action, Config, LightConfig};
 use raypack::render::{DebugView, Frame, FrameUpdate, Mode, RayKind, RenderPlan, RenderSettings, RenderStats, World};
@@ -37,6 +37,7 @@ use super::overlay::{self, Command, Controls, Facts, Level, Overlay, Refinement}
 use super::playback::Playback;
 use super::present::{EguiFrame, PresentParams, Presenter, FRAME_FORMAT};
 use super::sweep::{self, Outcome, QuickSweep};
+use super::rebuilds::Rebuilds;
 use super::ViewOptions;
 
 /// Sent by worker threads to wake the event loop.
@@ -66,6 +67,8 @@ struct Current {
     world: Arc<World>,
     /// Changes whenever the world (or its lights) changes: part of the view key.
     id: u64,
+    /// The id it was created with: names this world for background BLAS rebuilds.
+    serial: u64,
     path: Option<PathBuf>,
     accel: AccelStats,
     /// Lights as loaded, before the light controls.
@@ -114,6 +117,7 @@ pub struct App {
     /// The quick sweep of the view running in the background, if any.
     sweep: Option<QuickSweep>,
     wake: Arc<dyn Fn() + Send + Sync>,
+    rebuilds: Rebuilds,
     dialog: Option<Receiver<Option<PathBuf>>>,
     overlay: Overlay,
     auto: AutoScale,
@@ -167,6 +171,7 @@ impl App {
             })
         };
         let tracer = Tracer::new(config.view.threads, wake.clone()).map_err(|e| anyhow!(e))?;
+        let rebuilds = Rebuilds::new(wake.clone());
         let mut loader = Loader::new(wake.clone());
         let now = Instant::now();
         let mut overlay = Overlay::new(config.view.overlay, now);
@@ -231,6 +236,7 @@ impl App {
             loader,
             sweep: None,
             wake,
+            rebuilds,
             dialog: None,
             overlay,
             // A view that has not moved yet is still: the first frames are at full scale.
@@ -618,15 +624,23 @@ impl App {
     }
 
     /// Advances the animation's clock and, when no frame holds the world,
-    /// poses the world at it (on the render pool): moved instances, the
-    /// TLAS, cameras and lights. A camera chosen from the scene that the
-    /// user has not moved away from follows its animated node.
+    /// poses the world at it (on the render pool): moved instances, deformed
+    /// meshes (BLAS refits; rebuilds in the background, installed here when
+    /// done), the TLAS, cameras and lights. A camera chosen from the scene
+    /// that the user has not moved away from follows its animated node.
     fn tick_animation(&mut self, now: Instant) {
         let dt = now.duration_since(self.last_animation_tick).as_secs_f32().min(0.1);
         self.last_animation_tick = now;
         // The clock starts once the start time has been shown.
         if self.posed.is_some() {
             self.playback.advance(dt);
+        }
+        let serial = self.current.serial;
+        if let Some(world) = Arc::get_mut(&mut self.current.world) {
+            // The same vertices, a better tree: the hits (and the image) do not change.
+            if self.tracer.install(|| self.rebuilds.install(serial, world)) > 0 {
+                self.current.accel = world.accel.stats();
+            }
         }
         let Some((clip, t)) = self.playback.pose() else { return };
         if self.posed == Some((clip, t)) {
@@ -636,6 +650,7 @@ impl App {
         let Some(world) = Arc::get_mut(&mut self.current.world) else { return };
         let (cameras, lights) = (world.scene.cameras.clone(), world.scene.lights.clone());
         let update = self.tracer.install(|| world.set_time(clip, t));
+        self.rebuilds.start(serial, world, &update.rebuild_due);
         self.posed = Some((clip, t));
         let followed = self.current.camera_index.and_then(|i| Some((cameras.get(i)?, world.scene.cameras.get(i)?)));
         if let Some((before, after)) = followed {
@@ -643,13 +658,13 @@ impl App {
                 self.fly.set_camera(after.clone());
             }
         }
-        if update.moved > 0 || world.scene.cameras != cameras || world.scene.lights != lights {
+        if update.moved > 0 || update.reshaped > 0 || world.scene.cameras != cameras || world.scene.lights != lights {
             self.current.accel = world.accel.stats();
             self.next_id += 1;
             self.current.id = self.next_id;
         }
         if self.last_update.is_none() {
-            log::info!("first pose of {} at {t:.2} s: {}", self.current.world.scene.name, describe_pose(&update));
+            log::info!("first pose of {} at {t:.2} s: {}", self.current.world.scene.name, update.summary());
         }
         self.last_update = Some(update);
     }
@@ -1047,11 +1062,11 @@ impl App {
             );
             if let (Some((clip, t)), Some(u)) = (self.playback.pose(), &self.last_update) {
                 log::info!(
-                    "animation \"{}\" at {t:.2} s ({}): last pose {}; {} TLAS rebuilds since load",
+                    "animation \"{}\" at {t:.2} s ({}): last pose {}; since load {:?}",
                     self.playback.clips[clip].0,
                     if self.playback.playing { "playing" } else { "paused" },
-                    describe_pose(u),
-                    self.current.accel.updates.tlas_rebuilds
+                    u.summary(),
+                    self.current.accel.updates
                 );
             }
             self.last_log = (now, self.presented);
@@ -1182,13 +1197,25 @@ impl ApplicationHandler<Wake> for App {
 
 impl Current {
     fn new(mut world: World, id: u64, path: Option<PathBuf>, lights: &LightConfig) -> Current {
+        // The viewer must not stall: BLAS rebuilds of deformed meshes run in its background.
+        world.blas_rebuilds = BlasRebuilds::Deferred;
         let base_lights = world.scene.lights.clone();
         world.scene.lights = apply_lights(&base_lights, lights);
         let bounds = world.accel.bounds();
         let diagonal = if bounds.is_empty() { 1.0 } else { bounds.diagonal().length() };
         let accel = world.accel.stats();
         let camera_index = if world.scene.cameras.is_empty() { None } else { Some(0) };
-        Current { world: Arc::new(world), id, path, accel, base_lights, lights: lights.clone(), diagonal, camera_index }
+        Current {
+            world: Arc::new(world),
+            id,
+            serial: id,
+            path,
+            accel,
+            base_lights,
+            lights: lights.clone(),
+            diagonal,
+            camera_index,
+        }
     }
 
     /// The scene's first camera, or one framing its bounds.
@@ -1220,17 +1247,6 @@ fn new_playback(scene: &Scene, start: &mut Option<(Option<String>, f32)>, overla
         log::info!("playing animation \"{}\" ({:.2} s) from {t:.2} s", p.clips[clip].0, p.duration());
     }
     p
-}
-
-/// "N instances moved, TLAS rebuilt in X ms" for the log.
-fn describe_pose(u: &FrameUpdate) -> String {
-    format!(
-        "{} instances moved, update {:.2} ms, TLAS {} ({:.2} ms)",
-        u.moved,
-        u.update.as_secs_f64() * 1e3,
-        if u.tlas_rebuilt { "rebuilt" } else { "kept" },
-        u.rebuild.as_secs_f64() * 1e3
-    )
 }
 
 /// The lights to render: the loaded ones scaled, without the headlight if it is off.

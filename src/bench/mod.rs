@@ -18,6 +18,7 @@
 //! do not depend on that. Diffuse rays: see [`diffuse`].
 
 pub mod builders;
+pub mod deform;
 pub mod diffuse;
 #[cfg(feature = "embree")]
 pub mod embree;

@@ -145,6 +145,14 @@ pub struct BenchArgs {
     /// Twists of --refit, in turns from the bottom of a mesh to its top.
     #[arg(long, value_delimiter = ',', default_values_t = raypack::bench::refit::RefitOptions::default().turns)]
     pub turns: Vec<f32>,
+    /// Play one loop of each animation of each skinned or morphed scene
+    /// instead, frame by frame: update, BLAS refit and rebuild times
+    /// against a fresh build of every frame, rebuilds fired, traced.
+    #[arg(long, conflicts_with_all = ["error", "refit", "tlas"])]
+    pub deform: bool,
+    /// Frames per second of animation time for --deform.
+    #[arg(long, default_value_t = raypack::bench::deform::DeformOptions::default().fps)]
+    pub fps: f32,
     /// Rays per kind and configuration compared with the f64 reference (--error).
     #[arg(long, default_value_t = ErrorOptions::default().geometry_rays)]
     pub geometry_rays: usize,
@@ -219,6 +227,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     if args.refit {
         return run_refit(&args);
+    }
+    if args.deform {
+        return run_deform(&args);
     }
     let mut cfg = BenchConfig { width, height, tile_size: args.tile_size, passes: args.passes, ..Default::default() };
     if !args.threads.is_empty() {
@@ -509,6 +520,44 @@ fn run_refit(args: &BenchArgs) -> Result<()> {
     }
     if rows.iter().any(|r| !r.identical) {
         bail!("refitted and rebuilt BVHs gave different hits");
+    }
+    Ok(())
+}
+
+/// `bench --deform`.
+fn run_deform(args: &BenchArgs) -> Result<()> {
+    if !(args.fps > 0.0 && args.fps <= 1000.0) {
+        bail!("--fps must be above 0 and at most 1000");
+    }
+    let opts = bench::deform::DeformOptions {
+        fps: args.fps,
+        width: args.width.unwrap_or(640),
+        height: args.height.unwrap_or(360),
+    };
+    println!(
+        "raypack bench --deform: one loop per animation at {} fps, {}x{} primary rays per frame, {} threads, CPU {}",
+        opts.fps,
+        opts.width,
+        opts.height,
+        rayon::current_num_threads(),
+        bench::cpu_model()
+    );
+    let mut rows = Vec::new();
+    for path in &scene_paths(args) {
+        let settings = BuildSettings {
+            builder: args.builders.first().copied().unwrap_or_default(),
+            tlas_builder: args.tlas_builder,
+            split_alpha: args.split_alpha,
+            ..Default::default()
+        };
+        let world = World::new(load_scene(args, path, args.geometry_only)?, &settings);
+        rows.extend(bench::deform::run(&world, &opts, |line| println!("{line}")).map_err(anyhow::Error::msg)?);
+    }
+    if let Some(path) = &args.json {
+        write_json(path, &rows)?;
+    }
+    if rows.iter().any(|r| !r.identical) {
+        bail!("updated and freshly built BVHs gave different hits");
     }
     Ok(())
 }

@@ -382,13 +382,7 @@ fn parse_vec3(s: &str) -> Result<Vec3, String> {
 
 /// The line that reports posing a world at --time.
 pub fn describe_update(u: &FrameUpdate) -> String {
-    format!(
-        "pose: {} instances moved, TLAS {}, update {:.3} ms, rebuild {:.3} ms",
-        u.moved,
-        if u.tlas_rebuilt { "rebuilt" } else { "kept" },
-        u.update.as_secs_f64() * 1e3,
-        u.rebuild.as_secs_f64() * 1e3
-    )
+    format!("pose: {}", u.summary())
 }
 
 /// `raypack stats`.
@@ -463,10 +457,16 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
             clips.iter().enumerate().map(|(i, (n, d))| format!("{i} \"{n}\" ({d:.2} s)")).collect();
         line(format!("animations: {}", names.join(", ")));
     }
+    let u = a.updates;
     line(format!(
-        "updates: {} (instances moved {}, TLAS rebuilds {})",
-        a.updates.updates, a.updates.instances_moved, a.updates.tlas_rebuilds
+        "updates: {} (instances moved {}, TLAS rebuilds {}, TLAS refits {}, BLAS refits {}, BLAS rebuilds {})",
+        u.updates, u.instances_moved, u.tlas_rebuilds, u.tlas_refits, u.blas_refits, u.blas_rebuilds
     ));
+    if !s.deformers.is_empty() {
+        let skinned = s.deformers.iter().filter(|d| d.deformation.skin.is_some()).count();
+        let morphed = s.deformers.iter().filter(|d| d.deformation.morph.is_some()).count();
+        line(format!("deformed meshes: {} ({skinned} skinned, {morphed} with morph targets)", s.deformers.len()));
+    }
     line(format!(
         "memory: {:.1} MiB acceleration structure; load {:.0} ms, build {:.0} ms",
         a.memory_bytes as f64 / (1 << 20) as f64,

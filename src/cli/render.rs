@@ -120,7 +120,8 @@ pub fn run(args: RenderArgs) -> Result<()> {
 }
 
 /// The JSON of `--json`: the breakdown's fields at the top level (with
-/// `update_ms` and `rebuild_ms` of posing the world at --time, 0 without),
+/// `update_ms`, `refit_ms` and `rebuild_ms` of posing the world at --time,
+/// 0 without),
 /// then rays per kind, the animation, the settings and the machine.
 fn frame_report(
     world: &World,
@@ -137,7 +138,11 @@ fn frame_report(
             "name": world.scene.animations().get(clip).map(|(n, _)| n.clone()),
             "time": t,
             "instances_moved": u.moved,
+            "meshes_deformed": u.reshaped,
+            "blas_refits": u.blas_refits,
+            "blas_rebuilds": u.blas_rebuilds,
             "tlas_rebuilt": u.tlas_rebuilt,
+            "tlas_refitted": u.tlas_refitted,
         }),
         None => Value::Null,
     };
@@ -152,6 +157,7 @@ fn frame_report(
         "generate_ms": b.generate_ms,
         "other_ms": b.other_ms,
         "update_ms": update.map_or(0.0, |u| ms(u.update)),
+        "refit_ms": update.map_or(0.0, |u| ms(u.refit)),
         "rebuild_ms": update.map_or(0.0, |u| ms(u.rebuild)),
         "trace_ms_by_kind": RayKind::ALL.iter().map(|k| (k.name().to_string(),
             json!(stats.trace_time[k.index()].as_secs_f64() * 1e3 / stats.threads.max(1) as f64)))

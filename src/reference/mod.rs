@@ -396,6 +396,23 @@ pub struct Geometry {
     instance_bvh: (Bvh64, f64),
 }
 
+/// A mesh's non-degenerate triangles in f64.
+fn ref_triangles(m: &crate::scene::Mesh) -> Vec<RefTri> {
+    (0..m.triangles.len())
+        .filter_map(|i| {
+            let v = m.triangles[i].map(|k| m.positions[k as usize].as_dvec3());
+            (!intersect::is_degenerate(&v)).then_some(RefTri { v, primitive: i as u32 })
+        })
+        .collect()
+}
+
+/// A BVH over a mesh's triangles, and its box's magnitude.
+fn mesh_bvh(tris: &[RefTri]) -> (Bvh64, f64) {
+    let boxes: Vec<Box64> = tris.iter().map(|t| Box64::of_points(&t.v)).collect();
+    let all = boxes.iter().fold(Box64::EMPTY, |a, b| a.union(*b));
+    (Bvh64::build(&boxes), if all.is_empty() { 0.0 } else { all.magnitude() })
+}
+
 /// Which search a query runs.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Search {
@@ -406,29 +423,21 @@ enum Search {
 impl Geometry {
     /// The f64 geometry of `scene`, with its BVHs.
     pub fn new(scene: &Scene) -> Geometry {
-        let meshes: Vec<Vec<RefTri>> = scene
-            .meshes
-            .iter()
-            .map(|m| {
-                (0..m.triangles.len())
-                    .filter_map(|i| {
-                        let v = m.triangles[i].map(|k| m.positions[k as usize].as_dvec3());
-                        (!intersect::is_degenerate(&v)).then_some(RefTri { v, primitive: i as u32 })
-                    })
-                    .collect()
-            })
-            .collect();
-        let mesh_bvhs: Vec<(Bvh64, f64)> = meshes
-            .iter()
-            .map(|tris| {
-                let boxes: Vec<Box64> = tris.iter().map(|t| Box64::of_points(&t.v)).collect();
-                let all = boxes.iter().fold(Box64::EMPTY, |a, b| a.union(*b));
-                (Bvh64::build(&boxes), if all.is_empty() { 0.0 } else { all.magnitude() })
-            })
-            .collect();
+        let meshes: Vec<Vec<RefTri>> = scene.meshes.iter().map(ref_triangles).collect();
+        let mesh_bvhs: Vec<(Bvh64, f64)> = meshes.iter().map(|tris| mesh_bvh(tris)).collect();
         let mut g = Geometry { meshes, mesh_bvhs, instances: Vec::new(), instance_bvh: (Bvh64::build(&[]), 0.0) };
         g.place_instances(scene);
         g
+    }
+
+    /// Takes the vertices `scene` has now for the meshes in `reshaped` (a
+    /// skin or morph targets moved them): their triangles and BVHs are
+    /// rebuilt; call `place_instances` after.
+    pub fn reshape_meshes(&mut self, scene: &Scene, reshaped: &[u32]) {
+        for &m in reshaped {
+            self.meshes[m as usize] = ref_triangles(&scene.meshes[m as usize]);
+            self.mesh_bvhs[m as usize] = mesh_bvh(&self.meshes[m as usize]);
+        }
     }
 
     /// Places the instances where `scene` has them now (the meshes must be

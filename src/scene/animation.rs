@@ -11,7 +11,9 @@
 //! the key's value, LINEAR lerps vectors and slerps rotations, CUBICSPLINE
 //! is the cubic Hermite spline through the keys with the stored in/out
 //! tangents scaled by the key interval; rotations are normalised after
-//! interpolating.
+//! interpolating. Morph target weights are animated the same way, every
+//! weight of a key interpolated alike; they deform meshes (see `deform`),
+//! as skins do from the posed joints.
 
 use std::sync::Arc;
 
@@ -35,14 +37,28 @@ pub enum Target {
     /// A quaternion (x, y, z, w).
     Rotation,
     Scale,
+    /// The weights of the node's mesh's morph targets (this many).
+    Weights(u32),
 }
 
-/// Key times and values of one channel (vectors in xyz, quaternions in xyzw).
+impl Target {
+    /// `Vec4`s per key value: one, or the weights four to a `Vec4`.
+    pub fn width(self) -> usize {
+        match self {
+            Target::Weights(n) => (n as usize).div_ceil(4),
+            _ => 1,
+        }
+    }
+}
+
+/// Key times and values of one channel (vectors in xyz, quaternions in
+/// xyzw, weights four to a `Vec4`, `Target::width` of them per value).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sampler {
     interpolation: Interpolation,
     times: Vec<f32>,
     values: Vec<Vec4>,
+    width: usize,
 }
 
 impl Sampler {
@@ -55,6 +71,7 @@ impl Sampler {
         values: Vec<Vec4>,
         target: Target,
     ) -> Result<Sampler, String> {
+        let width = target.width();
         if times.is_empty() {
             return Err("no keyframes".into());
         }
@@ -65,11 +82,11 @@ impl Sampler {
             return Err(format!("key times are not increasing: {} then {} at key {}", times[k], times[k + 1], k + 1));
         }
         let per_key = if interpolation == Interpolation::CubicSpline { 3 } else { 1 };
-        if values.len() != times.len() * per_key {
+        if values.len() != times.len() * per_key * width {
             return Err(format!(
                 "{} key times but {} values (expected {} for {interpolation:?})",
                 times.len(),
-                values.len(),
+                values.len() / width,
                 times.len() * per_key
             ));
         }
@@ -81,7 +98,7 @@ impl Sampler {
                 return Err(format!("rotation key {k} is the zero quaternion"));
             }
         }
-        Ok(Sampler { interpolation, times, values })
+        Ok(Sampler { interpolation, times, values, width })
     }
 
     /// The last key time.
@@ -89,46 +106,58 @@ impl Sampler {
         *self.times.last().expect("at least one key")
     }
 
-    /// The value at time `t` (rotations normalised).
+    /// The value at time `t` of a one-`Vec4` channel (rotations normalised).
     pub fn sample(&self, t: f32, target: Target) -> Vec4 {
+        let mut v = [Vec4::ZERO];
+        self.sample_into(t, target, &mut v);
+        v[0]
+    }
+
+    /// The value at time `t` into `out` (`Target::width` `Vec4`s).
+    pub fn sample_into(&self, t: f32, target: Target, out: &mut [Vec4]) {
         let rotation = target == Target::Rotation;
         let n = self.times.len();
         // Keys k and k + 1 around t, or a single key outside the range.
         let k = self.times.partition_point(|&x| x <= t);
-        let v = match k {
-            0 => self.key(0),
-            k if k == n => self.key(n - 1),
-            k => {
-                let (k, t0, t1) = (k - 1, self.times[k - 1], self.times[k]);
-                let s = (t - t0) / (t1 - t0);
-                match self.interpolation {
-                    Interpolation::Step => self.key(k),
-                    Interpolation::Linear if rotation => {
-                        Vec4::from(slerp(Quat::from_vec4(self.key(k)), Quat::from_vec4(self.key(k + 1)), s))
-                    }
-                    Interpolation::Linear => self.key(k).lerp(self.key(k + 1), s),
-                    Interpolation::CubicSpline => {
-                        let dt = t1 - t0;
-                        let (p0, m0) = (self.values[3 * k + 1], self.values[3 * k + 2] * dt);
-                        let (p1, m1) = (self.values[3 * k + 4], self.values[3 * k + 3] * dt);
-                        hermite(p0, m0, p1, m1, s)
+        for (c, v) in out.iter_mut().enumerate().take(self.width) {
+            *v = match k {
+                0 => self.key(0, c),
+                k if k == n => self.key(n - 1, c),
+                k => {
+                    let (k, t0, t1) = (k - 1, self.times[k - 1], self.times[k]);
+                    let s = (t - t0) / (t1 - t0);
+                    match self.interpolation {
+                        Interpolation::Step => self.key(k, c),
+                        Interpolation::Linear if rotation => {
+                            Vec4::from(slerp(Quat::from_vec4(self.key(k, c)), Quat::from_vec4(self.key(k + 1, c)), s))
+                        }
+                        Interpolation::Linear => self.key(k, c).lerp(self.key(k + 1, c), s),
+                        Interpolation::CubicSpline => {
+                            let dt = t1 - t0;
+                            let (p0, m0) = (self.part(k, 1, c), self.part(k, 2, c) * dt);
+                            let (p1, m1) = (self.part(k + 1, 1, c), self.part(k + 1, 0, c) * dt);
+                            hermite(p0, m0, p1, m1, s)
+                        }
                     }
                 }
+            };
+            if rotation {
+                *v = v.normalize();
             }
-        };
-        if rotation {
-            v.normalize()
-        } else {
-            v
         }
     }
 
-    /// The value of key `k` (the middle of a CUBICSPLINE triple).
-    fn key(&self, k: usize) -> Vec4 {
+    /// Part `c` of the value of key `k` (the middle of a CUBICSPLINE triple).
+    fn key(&self, k: usize, c: usize) -> Vec4 {
         match self.interpolation {
-            Interpolation::CubicSpline => self.values[3 * k + 1],
-            _ => self.values[k],
+            Interpolation::CubicSpline => self.part(k, 1, c),
+            _ => self.values[k * self.width + c],
         }
+    }
+
+    /// Part `c` of CUBICSPLINE key `k`'s in-tangent (0), value (1) or out-tangent (2).
+    fn part(&self, k: usize, which: usize, c: usize) -> Vec4 {
+        self.values[(3 * k + which) * self.width + c]
     }
 }
 
@@ -240,9 +269,10 @@ pub struct NodeTree {
     pub rest: Vec<Local>,
     /// Parents before children.
     pub visits: Vec<Visit>,
-    /// Per `Scene::instances` entry: its visit, and the
-    /// `EXT_mesh_gpu_instancing` transform under the node (if any).
-    pub instances: Vec<(u32, Option<Affine3A>)>,
+    /// Per `Scene::instances` entry: its visit (None for a skinned mesh,
+    /// which its joints place), and the `EXT_mesh_gpu_instancing`
+    /// transform under the node (if any).
+    pub instances: Vec<(Option<u32>, Option<Affine3A>)>,
     /// Per `Scene::cameras` entry: its visit.
     pub cameras: Vec<u32>,
     /// The file's lights: the visit and the name of each (a light a
@@ -279,17 +309,28 @@ impl Keyframed {
         let Some(anim) = self.animations.get(clip) else { return locals };
         let t = anim.local_time(t);
         for c in &anim.channels {
-            // The importer drops channels on matrix nodes.
+            // The importer drops transform channels on matrix nodes.
             if let Some(Local::Trs(trs)) = locals.get_mut(c.node as usize) {
-                let v = c.sampler.sample(t, c.target);
                 match c.target {
-                    Target::Translation => trs.translation = v.truncate(),
-                    Target::Rotation => trs.rotation = Quat::from_vec4(v),
-                    Target::Scale => trs.scale = v.truncate(),
+                    Target::Translation => trs.translation = c.sampler.sample(t, c.target).truncate(),
+                    Target::Rotation => trs.rotation = Quat::from_vec4(c.sampler.sample(t, c.target)),
+                    Target::Scale => trs.scale = c.sampler.sample(t, c.target).truncate(),
+                    Target::Weights(_) => {}
                 }
             }
         }
         locals
+    }
+
+    /// The morph target weights of glTF node `node` at time `t` of
+    /// animation `clip`, if a channel animates them.
+    pub fn weights(&self, clip: usize, t: f32, node: u32) -> Option<Vec<f32>> {
+        let anim = self.animations.get(clip)?;
+        let c = anim.channels.iter().find(|c| c.node == node && matches!(c.target, Target::Weights(_)))?;
+        let Target::Weights(n) = c.target else { return None };
+        let mut v = vec![Vec4::ZERO; c.target.width()];
+        c.sampler.sample_into(anim.local_time(t), c.target, &mut v);
+        Some(v.iter().flat_map(|v| v.to_array()).take(n as usize).collect())
     }
 }
 
@@ -333,24 +374,26 @@ impl Scene {
 
     /// Poses the scene at time `t` (seconds) of animation `clip`: instance
     /// transforms, cameras and the file's lights move (camera fields of
-    /// view, light colors and everything else stay). A still scene, or a
-    /// clip it does not have, is left as it is.
-    pub fn set_time(&mut self, clip: usize, t: f32) {
+    /// view, light colors and everything else stay), and skinned or morphed
+    /// meshes deform ([`Scene::deform`]). A still scene, or a clip it does
+    /// not have, is left as it is. Returns the meshes whose vertices changed.
+    pub fn set_time(&mut self, clip: usize, t: f32) -> Vec<u32> {
         match &self.motion {
             Some(Motion::Procedural { transform, .. }) if clip == 0 => {
                 for (i, inst) in self.instances.iter_mut().enumerate() {
                     inst.transform = transform(i, t);
                 }
+                Vec::new()
             }
-            None | Some(Motion::Procedural { .. }) => {}
+            None | Some(Motion::Procedural { .. }) => Vec::new(),
             Some(Motion::Keyframed(k)) => {
                 if clip >= k.animations.len() {
-                    return;
+                    return Vec::new();
                 }
                 let k = k.clone();
                 let world = k.tree.world_transforms(&k.locals(clip, t));
                 for (inst, &(visit, extra)) in self.instances.iter_mut().zip(&k.tree.instances) {
-                    let w = world[visit as usize];
+                    let w = visit.map_or(Affine3A::IDENTITY, |v| world[v as usize]);
                     inst.transform = extra.map_or(w, |e| w * e);
                 }
                 for (cam, &visit) in self.cameras.iter_mut().zip(&k.tree.cameras) {
@@ -361,6 +404,7 @@ impl Scene {
                         place_light(light, &world[*visit as usize]);
                     }
                 }
+                self.deform(&world, &|node| k.weights(clip, t, node))
             }
         }
     }
@@ -506,7 +550,7 @@ mod tests {
             tree: NodeTree {
                 rest: vec![rest(Vec3::ZERO), rest(Vec3::X)],
                 visits: vec![Visit { node: 0, parent: None }, Visit { node: 1, parent: Some(0) }],
-                instances: vec![(1, None)],
+                instances: vec![(Some(1), None)],
                 cameras: vec![0],
                 lights: vec![(1, "spot".into())],
             },

@@ -6,6 +6,7 @@
 
 pub mod animation;
 pub mod camera;
+pub mod deform;
 pub mod import;
 pub mod material;
 pub mod procedural;
@@ -17,6 +18,7 @@ use glam::{Affine3A, Vec2, Vec3, Vec4};
 
 pub use animation::Motion;
 pub use camera::Camera;
+pub use deform::Deformer;
 pub use import::{load, load_from_bytes, LoadError, LoadOptions};
 pub use material::{AlphaMode, Material, TextureRef, UvTransform};
 pub use texture::{MinFilter, Sampler, Texture, Wrap};
@@ -41,6 +43,8 @@ pub struct Scene {
     pub warnings: Vec<String>,
     /// How the scene moves ([`Scene::set_time`]); None: it does not.
     pub motion: Option<Motion>,
+    /// Meshes deformed by skins or morph targets ([`Scene::deform`]).
+    pub deformers: Vec<Deformer>,
 }
 
 /// The scene file a command-line path names: None for an embedded scene

@@ -9,6 +9,8 @@
 #[path = "../resources/mod.rs"]
 pub mod resources;
 
+pub mod gltf_bytes;
+
 use std::collections::HashMap;
 use std::path::Path;
 

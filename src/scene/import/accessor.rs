@@ -159,6 +159,51 @@ impl Ctx<'_> {
         })
     }
 
+    /// Reads a JOINTS_n accessor: VEC4 of unsigned bytes or shorts (glTF
+    /// 2.0 spec, section 3.7.2.1), not normalized.
+    pub(super) fn read_joints(&self, acc: &gltf::Accessor, what: &str) -> R<Vec<[u16; 4]>> {
+        vector_dims(acc, what, &[4])?;
+        let dt = acc.data_type();
+        if !matches!(dt, DataType::U8 | DataType::U16) || acc.normalized() {
+            return Err(format!(
+                "{what}: accessor {} has component type {dt:?}{}, expected unsigned bytes or shorts",
+                acc.index(),
+                if acc.normalized() { " (normalized)" } else { "" }
+            ));
+        }
+        let cs = dt.size();
+        self.read_accessor(acc, what, 4 * cs, |e| std::array::from_fn(|c| le_uint(&e[c * cs..], cs) as u16))
+    }
+
+    /// Reads a WEIGHTS_n accessor: VEC4 of floats, or of normalized
+    /// unsigned bytes or shorts (glTF 2.0 spec, section 3.7.2.1).
+    pub(super) fn read_weights(&self, acc: &gltf::Accessor, what: &str) -> R<Vec<[f32; 4]>> {
+        let dt = acc.data_type();
+        if !(dt == DataType::F32 || matches!(dt, DataType::U8 | DataType::U16) && acc.normalized()) {
+            return Err(format!(
+                "{what}: accessor {} has component type {dt:?}{}, expected floats or normalized unsigned bytes or shorts",
+                acc.index(),
+                if acc.normalized() { " (normalized)" } else { "" }
+            ));
+        }
+        self.read_floats::<4>(acc, what, &[4], 0.0)
+    }
+
+    /// Reads a MAT4 accessor of floats (inverse bind matrices), column-major.
+    pub(super) fn read_matrices(&self, acc: &gltf::Accessor, what: &str) -> R<Vec<[f32; 16]>> {
+        if acc.dimensions() != Dimensions::Mat4 || acc.data_type() != DataType::F32 {
+            return Err(format!(
+                "{what}: accessor {} is {:?} of {:?}, expected MAT4 of floats",
+                acc.index(),
+                acc.dimensions(),
+                acc.data_type()
+            ));
+        }
+        self.read_accessor(acc, what, 64, |e| {
+            std::array::from_fn(|c| decode_component(&e[4 * c..], DataType::F32, false))
+        })
+    }
+
     /// Reads an index accessor as `u32`s.
     pub(super) fn read_indices(&self, acc: &gltf::Accessor, what: &str) -> R<Vec<u32>> {
         check_index_type(acc, what)?;

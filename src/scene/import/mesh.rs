@@ -4,6 +4,8 @@
 //! strips and fans are turned into triangle lists by the spec's formulas
 //! (section 3.7.2.1); points and lines are skipped; triangles with
 //! non-finite positions or a zero cross product are dropped and counted.
+//! What deforms the vertices comes along (JOINTS_0 / WEIGHTS_0 and morph
+//! targets, section 3.7.2.2), for the skins the nodes bind (`skin`).
 //! Before anything is converted, [`Ctx::estimate_mesh_bytes`] bounds what
 //! the conversion will allocate.
 
@@ -14,6 +16,7 @@ use gltf::mesh::{Mode, Semantic};
 
 use super::accessor::{check_index_type, vector_dims};
 use super::{Ctx, R};
+use crate::scene::deform::MorphTarget;
 use crate::scene::Mesh;
 
 /// A vertex attribute that is imported: its semantic, its name in messages
@@ -28,15 +31,20 @@ const POSITION: Attribute = Attribute { semantic: Semantic::Positions, name: "PO
 const NORMAL: Attribute = Attribute { semantic: Semantic::Normals, name: "NORMAL", dims: &[3] };
 const TEXCOORD_0: Attribute = Attribute { semantic: Semantic::TexCoords(0), name: "TEXCOORD_0", dims: &[2] };
 const COLOR_0: Attribute = Attribute { semantic: Semantic::Colors(0), name: "COLOR_0", dims: &[3, 4] };
+const JOINTS_0: Attribute = Attribute { semantic: Semantic::Joints(0), name: "JOINTS_0", dims: &[4] };
+const WEIGHTS_0: Attribute = Attribute { semantic: Semantic::Weights(0), name: "WEIGHTS_0", dims: &[4] };
 /// Every imported attribute, in the order they are read.
-const ATTRIBUTES: [Attribute; 4] = [POSITION, NORMAL, TEXCOORD_0, COLOR_0];
+const ATTRIBUTES: [Attribute; 6] = [POSITION, NORMAL, TEXCOORD_0, COLOR_0, JOINTS_0, WEIGHTS_0];
 
-/// The vertex accessors of a primitive (one per [`ATTRIBUTES`] entry):
-/// primitives with equal keys share vertices.
-type VertexKey = [Option<usize>; 4];
+/// The vertex accessors of a primitive (one per [`ATTRIBUTES`] entry, then
+/// the POSITION and NORMAL of each morph target): primitives with equal
+/// keys share vertices.
+type VertexKey = Vec<Option<usize>>;
 
 fn vertex_key(prim: &gltf::Primitive) -> VertexKey {
-    ATTRIBUTES.map(|attr| prim.get(&attr.semantic).map(|a| a.index()))
+    let attributes = ATTRIBUTES.iter().map(|attr| prim.get(&attr.semantic).map(|a| a.index()));
+    let targets = prim.morph_targets().flat_map(|t| [t.positions(), t.normals()].map(|a| a.map(|a| a.index())));
+    attributes.chain(targets).collect()
 }
 
 /// The vertices of one primitive; the optional attributes have one entry per position.
@@ -45,11 +53,32 @@ struct VertexSet {
     normals: Option<Vec<Vec3>>,
     uvs: Option<Vec<Vec2>>,
     colors: Option<Vec<Vec4>>,
+    joints: Option<Vec<[u16; 4]>>,
+    weights: Option<Vec<[f32; 4]>>,
+    /// Per morph target: POSITION and NORMAL deltas.
+    targets: Vec<(Option<Vec<Vec3>>, Option<Vec<Vec3>>)>,
+}
+
+/// What may deform a converted mesh's vertices (one entry per vertex of
+/// the mesh where present).
+#[derive(Default)]
+pub(super) struct VertexDeform {
+    /// JOINTS_0 and WEIGHTS_0 as stored; empty where no primitive has
+    /// them, zero for the vertices of primitives without them.
+    pub(super) joints: Vec<[u16; 4]>,
+    pub(super) weights: Vec<[f32; 4]>,
+    /// The first triangle primitive without JOINTS_0 or WEIGHTS_0, if any
+    /// (a skin cannot place its vertices).
+    pub(super) unskinned: Option<usize>,
+    pub(super) targets: Vec<MorphTarget>,
+    /// The mesh's default morph weights (one per target).
+    pub(super) weights_default: Vec<f32>,
 }
 
 /// A converted mesh, its warnings and its count of dropped degenerate triangles.
 pub(super) struct ConvertedMesh {
     pub(super) mesh: Mesh,
+    pub(super) deform: VertexDeform,
     pub(super) warnings: Vec<String>,
     pub(super) dropped: usize,
 }
@@ -75,6 +104,7 @@ impl Ctx<'_> {
         let mut set_of: HashMap<VertexKey, usize> = HashMap::new();
         let mut prims: Vec<Prim> = Vec::new();
         let (mut points, mut lines, mut dropped, mut trailing) = (0usize, 0usize, 0usize, 0usize);
+        let mut unskinned = None;
         for prim in mesh.primitives() {
             let mode = prim.mode();
             match mode {
@@ -89,6 +119,9 @@ impl Ctx<'_> {
                 Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan => {}
             }
             let what = format!("mesh '{name}' primitive {}", prim.index());
+            if prim.get(&JOINTS_0.semantic).is_none() || prim.get(&WEIGHTS_0.semantic).is_none() {
+                unskinned.get_or_insert(prim.index());
+            }
             let key = vertex_key(&prim);
             let set = match set_of.get(&key) {
                 Some(&set) => set,
@@ -143,6 +176,18 @@ impl Ctx<'_> {
         let any_normals = sets.iter().any(|p| p.normals.is_some());
         let any_uvs = sets.iter().any(|p| p.uvs.is_some());
         let any_colors = sets.iter().any(|p| p.colors.is_some());
+        let any_skin = sets.iter().any(|p| p.joints.is_some() && p.weights.is_some());
+        let target_counts: Vec<usize> = sets.iter().map(|p| p.targets.len()).collect();
+        let targets = target_counts.first().copied().unwrap_or(0);
+        let targets = if target_counts.iter().all(|&n| n == targets) {
+            targets
+        } else {
+            // glTF 2.0 spec, section 3.7.2.2: all primitives have the same targets.
+            warnings.push(format!(
+                "mesh '{name}': its primitives have different numbers of morph targets ({target_counts:?}); morph targets ignored"
+            ));
+            0
+        };
         let vertices: usize = sets.iter().map(|p| p.positions.len()).sum();
         if vertices > u32::MAX as usize {
             return Err(format!("mesh '{name}': too many vertices ({vertices})"));
@@ -156,6 +201,12 @@ impl Ctx<'_> {
             colors: Vec::with_capacity(if any_colors { vertices } else { 0 }),
             triangles: Vec::with_capacity(triangles),
             triangle_materials: Vec::with_capacity(triangles),
+        };
+        let mut deform = VertexDeform {
+            unskinned,
+            targets: vec![MorphTarget::default(); targets],
+            weights_default: self.default_morph_weights(&mesh, targets, &mut warnings),
+            ..Default::default()
         };
         let mut bases = Vec::with_capacity(sets.len());
         for v in sets {
@@ -171,6 +222,22 @@ impl Ctx<'_> {
             if any_colors {
                 append(&mut out.colors, v.colors, n, Vec4::ONE);
             }
+            if any_skin {
+                append(&mut deform.joints, v.joints, n, [0; 4]);
+                append(&mut deform.weights, v.weights, n, [0.0; 4]);
+            }
+            for (target, (positions, normals)) in deform.targets.iter_mut().zip(v.targets) {
+                append(&mut target.positions, positions, n, Vec3::ZERO);
+                append(&mut target.normals, normals, n, Vec3::ZERO);
+            }
+        }
+        // A target without any NORMAL (or POSITION) deltas keeps its list empty.
+        for t in &mut deform.targets {
+            for list in [&mut t.positions, &mut t.normals] {
+                if list.iter().all(|d| *d == Vec3::ZERO) {
+                    list.clear();
+                }
+            }
         }
         for p in prims {
             let base = bases[p.set];
@@ -180,7 +247,23 @@ impl Ctx<'_> {
         if out.triangles.is_empty() && points + lines == 0 {
             warnings.push(format!("mesh '{}' has no triangles; its instances are skipped", out.name));
         }
-        Ok(ConvertedMesh { mesh: out, warnings, dropped })
+        Ok(ConvertedMesh { mesh: out, deform, warnings, dropped })
+    }
+
+    /// The mesh's `weights` (one per morph target), else zeros.
+    fn default_morph_weights(&self, mesh: &gltf::Mesh, targets: usize, warnings: &mut Vec<String>) -> Vec<f32> {
+        match mesh.weights() {
+            Some(w) if w.len() == targets && w.iter().all(|w| w.is_finite()) => w.to_vec(),
+            Some(w) => {
+                warnings.push(format!(
+                    "mesh '{}': its {} default morph weights do not fit its {targets} targets (or are not finite); zeros used",
+                    mesh_label(mesh),
+                    w.len()
+                ));
+                vec![0.0; targets]
+            }
+            None => vec![0.0; targets],
+        }
     }
 
     /// POSITION, NORMAL, TEXCOORD_0 and COLOR_0 of a primitive, checked to
@@ -196,13 +279,49 @@ impl Ctx<'_> {
         let normals = self.read_attribute::<3>(prim, &NORMAL, what, 0.0, n)?;
         let uvs = self.read_attribute::<2>(prim, &TEXCOORD_0, what, 0.0, n)?;
         let colors = self.read_attribute::<4>(prim, &COLOR_0, what, 1.0, n)?;
+        let joints = self.read_skin_attribute(prim, &JOINTS_0, what, n, |a, w| self.read_joints(a, w))?;
+        let weights = self.read_skin_attribute(prim, &WEIGHTS_0, what, n, |a, w| self.read_weights(a, w))?;
+        let mut targets = Vec::new();
+        for (k, t) in prim.morph_targets().enumerate() {
+            let delta = |acc: Option<gltf::Accessor>, attr: &str| -> R<Option<Vec<Vec3>>> {
+                let Some(acc) = acc else { return Ok(None) };
+                let what = format!("{what} morph target {k} {attr}");
+                let v = self.read_floats::<3>(&acc, &what, &[3], 0.0)?;
+                if v.len() != n {
+                    return Err(format!("{what} has {} elements but POSITION has {n}", v.len()));
+                }
+                Ok(Some(v.into_iter().map(Vec3::from).collect()))
+            };
+            targets.push((delta(t.positions(), "POSITION")?, delta(t.normals(), "NORMAL")?));
+        }
         Ok(VertexSet {
             positions,
             normals: normals
                 .map(|v| v.into_iter().map(|n| Vec3::from(n).try_normalize().unwrap_or(Vec3::ZERO)).collect()),
             uvs: uvs.map(|v| v.into_iter().map(Vec2::from).collect()),
             colors: colors.map(|v| v.into_iter().map(Vec4::from).collect()),
+            joints,
+            weights,
+            targets,
         })
+    }
+
+    /// JOINTS_0 or WEIGHTS_0 of `prim` read by `read`, checked to have the
+    /// `count` elements of POSITION.
+    fn read_skin_attribute<T>(
+        &self,
+        prim: &gltf::Primitive,
+        attr: &Attribute,
+        what: &str,
+        count: usize,
+        read: impl Fn(&gltf::Accessor, &str) -> R<Vec<T>>,
+    ) -> R<Option<Vec<T>>> {
+        let Some(acc) = prim.get(&attr.semantic) else { return Ok(None) };
+        let v = read(&acc, &format!("{what} {}", attr.name))?;
+        if v.len() != count {
+            return Err(format!("{what}: {} has {} elements but POSITION has {count}", attr.name, v.len()));
+        }
+        Ok(Some(v))
     }
 
     /// An optional vertex attribute of `prim` as `N` floats per vertex
@@ -246,6 +365,15 @@ impl Ctx<'_> {
                         self.check_bounds(&a, &what)?;
                     }
                 }
+                for (k, t) in prim.morph_targets().enumerate() {
+                    for (a, attr) in [(t.positions(), "POSITION"), (t.normals(), "NORMAL")] {
+                        if let Some(a) = a {
+                            let what = format!("{what} morph target {k} {attr}");
+                            vector_dims(&a, &what, &[3])?;
+                            self.check_bounds(&a, &what)?;
+                        }
+                    }
+                }
                 if let Some(a) = prim.indices() {
                     let what = format!("{what} indices");
                     check_index_type(&a, &what)?;
@@ -254,7 +382,10 @@ impl Ctx<'_> {
                 let n = prim.get(&POSITION.semantic).map_or(0, |a| a.count() as u64);
                 let key = vertex_key(&prim);
                 if !seen.contains(&key) {
-                    let per_vertex = 12 + 12 + 8 + 16; // as if every attribute were present
+                    // As if every attribute were present; skin, morph deltas
+                    // and the rest copy of a deformed mesh.
+                    let targets = prim.morph_targets().len() as u64;
+                    let per_vertex = 12 + 12 + 8 + 16 + 8 + 16 + 24 + targets * 24;
                     total = total.saturating_add(n.saturating_mul(per_vertex));
                     seen.push(key);
                 }

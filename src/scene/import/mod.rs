@@ -38,6 +38,10 @@
 //!   [`Scene::set_time`] moves instances, cameras and lights; an animated
 //!   file keeps instances that are singular at rest. Unplayable channels are
 //!   dropped with a warning (see `animation`).
+//! - Skins (JOINTS_0 / WEIGHTS_0, inverse bind matrices) and morph targets
+//!   (POSITION / NORMAL deltas, default and animated weights) become
+//!   [`Scene::deformers`] over the meshes they deform, posed at rest on
+//!   load and by [`Scene::set_time`] (see `deform`).
 //!
 //! Refused with a [`LoadError`] (naming the file and the problem): bad GLB
 //! headers or chunk lengths, invalid JSON or glTF, glTF 1.x, unsupported
@@ -54,13 +58,15 @@
 //! `buffers` (buffer bytes under the URI policy), `accessor` (checked
 //! accessor reads), `animation` (channels and their keys), `nodes`
 //! (hierarchy, instances, cameras, lights), `mesh`
-//! (primitives → merged meshes), `material` and `texture` (materials and the
-//! images they use).
+//! (primitives → merged meshes), `deform` (skins and morph targets bound to
+//! the instances), `material` and `texture` (materials and the images they
+//! use).
 
 mod accessor;
 mod animation;
 mod buffers;
 mod container;
+mod deform;
 mod document;
 mod material;
 mod mesh;
@@ -81,7 +87,7 @@ use super::animation::{Keyframed, Motion, NodeTree};
 use super::material::Material;
 use super::{Instance, Mesh, Scene};
 use crate::panic::panic_message;
-use mesh::ConvertedMesh;
+use mesh::{ConvertedMesh, VertexDeform};
 
 /// Extensions this importer understands; any other name in
 /// `extensionsRequired` refuses the file.
@@ -240,10 +246,11 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
         .collect();
     let mut meshes: Vec<Option<u32>> = Vec::with_capacity(converted.len());
     let mut scene_meshes: Vec<Mesh> = Vec::new();
+    let mut deforms: Vec<VertexDeform> = Vec::new();
     let mut degenerate: Vec<String> = Vec::new();
     let mut degenerate_total = 0;
     for result in converted {
-        let ConvertedMesh { mesh, warnings: w, dropped } = result?;
+        let ConvertedMesh { mesh, deform, warnings: w, dropped } = result?;
         warnings.extend(w);
         if dropped > 0 {
             degenerate_total += dropped;
@@ -254,6 +261,7 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
         } else {
             meshes.push(Some(scene_meshes.len() as u32));
             scene_meshes.push(mesh);
+            deforms.push(deform);
         }
     }
     if degenerate_total > 0 {
@@ -264,26 +272,24 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
             summarize_raw(&degenerate, degenerate.len())
         ));
     }
-    let mut instances = Vec::with_capacity(placed.meshes.len());
-    let mut instance_visits = Vec::with_capacity(placed.meshes.len());
-    for p in placed.meshes {
-        if let Some(mesh) = meshes[used_meshes.slot(p.mesh)] {
-            instances.push(Instance { mesh, transform: p.world, name: p.name });
-            instance_visits.push((p.visit, p.extra));
-        }
-    }
-    let motion = (!animations.is_empty()).then(|| {
-        Motion::Keyframed(Arc::new(Keyframed {
-            tree: NodeTree {
-                rest: doc.nodes().map(|n| nodes::local_transform(&n)).collect(),
-                visits: placed.visits,
-                instances: instance_visits,
-                cameras: placed.camera_visits,
-                lights: placed.light_visits.iter().zip(&placed.lights).map(|(&v, l)| (v, l.name.clone())).collect(),
-            },
-            animations,
-        }))
-    });
+    let mut kept: Vec<(nodes::PlacedMesh, u32)> =
+        placed.meshes.into_iter().filter_map(|p| meshes[used_meshes.slot(p.mesh)].map(|m| (p, m))).collect();
+    let skins = ctx.read_skins()?;
+    let bound =
+        deform::Bound { meshes: &mut scene_meshes, deforms: &deforms, placed: &mut kept, visits: &placed.visits };
+    let deformers = deform::bind(&doc, &skins, bound, &mut warnings);
+    let instances: Vec<Instance> =
+        kept.iter().map(|(p, mesh)| Instance { mesh: *mesh, transform: p.world, name: p.name.clone() }).collect();
+    let tree = NodeTree {
+        rest: doc.nodes().map(|n| nodes::local_transform(&n)).collect(),
+        visits: placed.visits,
+        instances: kept.iter().map(|(p, _)| ((!p.skinned).then_some(p.visit), p.extra)).collect(),
+        cameras: placed.camera_visits,
+        lights: placed.light_visits.iter().zip(&placed.lights).map(|(&v, l)| (v, l.name.clone())).collect(),
+    };
+    // Deformed meshes start in the rest pose of their joints and weights.
+    let rest_world = (!deformers.is_empty()).then(|| tree.world_transforms(&tree.rest));
+    let motion = (!animations.is_empty()).then(|| Motion::Keyframed(Arc::new(Keyframed { tree, animations })));
 
     if instances.is_empty() {
         warnings.push("the scene has no triangles to render".into());
@@ -319,7 +325,11 @@ fn import(bytes: &[u8], base_dir: Option<&Path>, name: &str, opts: &LoadOptions)
         lights_from_file: false,
         warnings,
         motion,
+        deformers,
     };
+    if let Some(world) = rest_world {
+        scene.deform(&world, &|_| None);
+    }
     report(opts, "building mip-maps");
     scene.build_mips();
     if scene.lights.is_empty() {

@@ -65,6 +65,8 @@ pub(super) struct PlacedMesh {
     /// The visit that placed it and the `EXT_mesh_gpu_instancing` transform under its node.
     pub(super) visit: u32,
     pub(super) extra: Option<Affine3A>,
+    /// Skinned: its joints place it, not its node (`deform::bind`).
+    pub(super) skinned: bool,
 }
 
 /// What the walk placed in world space, and the walk itself (for animations).
@@ -156,7 +158,7 @@ impl Ctx<'_> {
                     if placed.meshes.len() >= MAX_INSTANCES {
                         return Err(format!("more than {MAX_INSTANCES} instances"));
                     }
-                    placed.meshes.push(PlacedMesh { mesh: mesh.index(), world, name, visit, extra });
+                    placed.meshes.push(PlacedMesh { mesh: mesh.index(), world, name, visit, extra, skinned: false });
                 }
             }
             if let Some(cam) = node.camera() {
