@@ -325,7 +325,7 @@ impl Doc {
 
     /// An accessor over `bytes` (4-byte aligned): its index.
     fn accessor(&mut self, bytes: Vec<u8>, component: u32, count: usize, ty: &str, normalized: bool) -> usize {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         let at = self.bin.len();

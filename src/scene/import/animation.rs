@@ -65,7 +65,7 @@ impl Ctx<'_> {
                             .into_iter()
                             .map(|[w]| w)
                             .collect();
-                        if w.len() % n as usize != 0 {
+                        if !w.len().is_multiple_of(n as usize) {
                             warnings.push(format!(
                                 "{what}: {} weights are not a multiple of the {n} morph targets; skipped",
                                 w.len()

@@ -87,7 +87,8 @@ pub(super) fn bind(doc: &gltf::Document, skins: &[SkinDef], b: Bound, warnings: 
     let mut deformers: Vec<Deformer> = Vec::new();
     // (visit, source mesh) -> the deformed mesh and whether it is skinned,
     // for the instances of one node.
-    let mut done: Vec<((u32, u32), Option<(u32, bool)>)> = Vec::new();
+    type Deformed = Option<(u32, bool)>;
+    let mut done: Vec<((u32, u32), Deformed)> = Vec::new();
     for i in 0..b.placed.len() {
         let (visit, source) = (b.placed[i].0.visit, b.placed[i].1);
         let deformed = match done.iter().find(|(k, _)| *k == (visit, source)) {

@@ -55,9 +55,11 @@ struct VertexSet {
     colors: Option<Vec<Vec4>>,
     joints: Option<Vec<[u16; 4]>>,
     weights: Option<Vec<[f32; 4]>>,
-    /// Per morph target: POSITION and NORMAL deltas.
-    targets: Vec<(Option<Vec<Vec3>>, Option<Vec<Vec3>>)>,
+    targets: Vec<TargetDeltas>,
 }
+
+/// One morph target's POSITION and NORMAL deltas (each optional).
+type TargetDeltas = (Option<Vec<Vec3>>, Option<Vec<Vec3>>);
 
 /// What may deform a converted mesh's vertices (one entry per vertex of
 /// the mesh where present).
