@@ -752,6 +752,85 @@ fn bvh_invariants_on_random_inputs() {
     ));
 }
 
+/// Refitted BLASes (binned and SBVH, whose split references get their
+/// whole triangle's box) of random soups whose vertices move frame after
+/// frame (jitter, large throws, a mirrored copy, some triangles collapsing
+/// to a point), on instances that move too: after each update the tree
+/// invariants hold (every box bounds its triangles, `check_accel`) and
+/// every mode gives the brute force's answers.
+#[test]
+fn refitted_blases_keep_the_invariants_and_trace_like_the_brute_force() {
+    let start = Instant::now();
+    let mut rng = Rng::new(0x12D);
+    let (mut refits, mut rebuilds) = (0, 0);
+    for settings in [
+        BuildSettings::default(),
+        BuildSettings { max_leaf_size: 1, ..BuildSettings::default() },
+        BuildSettings::default().with_builder(Builder::Sbvh),
+        BuildSettings { max_leaf_size: 1, split_alpha: 0.0, ..BuildSettings::default().with_builder(Builder::Sbvh) },
+    ] {
+        for n in [1usize, 17, 300, 3000] {
+            let tris: Vec<[Vec3; 3]> = (0..n)
+                .map(|_| {
+                    let c = rng.unit() * 20.0 * rng.f32();
+                    let s = rng.log_uniform(1e-3, 3.0) as f32;
+                    [c, c + rng.unit() * s, c + rng.unit() * s]
+                })
+                .collect();
+            let mesh = soup("moving", &tris);
+            let placed: Vec<(u32, Affine3A)> = (0..4)
+                .map(|_| (0, Affine3A::from_rotation_translation(rng.rotation(), rng.unit() * 30.0)))
+                .collect();
+            let mut w = World::new(scene_of(vec![mesh], &placed), &settings);
+            for frame in 0..4 {
+                let what = format!("{} leaf {} {n} tris frame {frame}", settings.builder, settings.max_leaf_size);
+                let positions = &mut w.scene.meshes[0].positions;
+                match frame {
+                    0 => positions.iter_mut().for_each(|p| *p += rng.unit() * 0.05),
+                    1 => positions.iter_mut().for_each(|p| *p += rng.unit() * rng.range(0.0, 15.0)),
+                    2 => positions.iter_mut().for_each(|p| p.x = -p.x),
+                    _ => {
+                        // A tenth of the triangles collapse: the refit is refused, the BLAS rebuilt.
+                        for t in (0..n).step_by(10) {
+                            positions[3 * t + 1] = positions[3 * t];
+                        }
+                    }
+                }
+                for inst in w.scene.instances.iter_mut().skip(frame % 2) {
+                    inst.transform = Affine3A::from_translation(rng.unit()) * inst.transform;
+                }
+                let u = w.follow_scene(&[0]);
+                refits += u.blas_refits;
+                rebuilds += u.blas_rebuilds;
+                // Refitted, rebuilt (a refit refused, or due), or both.
+                assert!(u.blas_refits + u.blas_rebuilds >= 1 && u.blas_refits.max(u.blas_rebuilds) == 1, "{what}: {u:?}");
+                if frame == 3 {
+                    assert_eq!((u.blas_refits, u.blas_rebuilds), (0, 1), "{what}: collapsed triangles cannot be refitted");
+                }
+                check_accel(&what, &w, &settings);
+                let oracle = Oracle::new(&w);
+                let rays: Vec<Ray> = (0..300)
+                    .filter_map(|_| {
+                        let p = oracle.surface_point(&mut rng)?;
+                        let o = p + rng.unit() * rng.range(0.5, 40.0);
+                        Some(Ray::new(o, p - o, 0.0, f32::INFINITY))
+                    })
+                    .collect();
+                let (hits, occ) = trace_all(&w, &rays);
+                for (i, r) in rays.iter().enumerate() {
+                    assert!(same_hit(&hits[i], &oracle.closest(r)), "{what}: {r:?} {:?}", hits[i]);
+                    assert_eq!(occ[i], oracle.occluded(r), "{what}: occlusion {r:?}");
+                }
+            }
+        }
+    }
+    assert!(refits >= 32 && rebuilds >= 16, "refits {refits}, rebuilds {rebuilds}");
+    report(&format!(
+        "refitted BLASes: 16 moving soups x 4 frames (binned and SBVH), {refits} refits, {rebuilds} rebuilds, {:.1?}",
+        start.elapsed()
+    ));
+}
+
 // ---------------------------------------------------------------- 3e
 
 /// The spawn rule of the renderer: shade::surface at the hit (barycentric

@@ -145,7 +145,13 @@ pub fn compare_modes(accel: &Accel, rays: &[Ray]) -> (Vec<Hit>, Vec<bool>) {
 /// BVH build from arbitrary triangles and instance transforms; then the
 /// instances move to the arbitrary transforms the rest of the input gives
 /// (`World::follow_instances`): the updated structure keeps the invariants
-/// and is the one a fresh build of the moved scene makes.
+/// and has the instances of a fresh build of the moved scene (and its TLAS,
+/// node for node, when the update rebuilt it); then the vertices move to
+/// arbitrary positions and the BLAS is refitted (or rebuilt where a refit
+/// is refused, `World::follow_scene`): the invariants hold (every
+/// refitted box bounds its triangles), every mode gives the same answers,
+/// and within the range where t means something (`scene_sane`) those of a
+/// fresh build on rays through the moved vertices.
 pub fn bvh_build(data: &[u8]) {
     let mut input = Input::new(data);
     let (scene, settings) = scene_from(&mut input, 1020);
@@ -157,12 +163,59 @@ pub fn bvh_build(data: &[u8]) {
         }
         inst.transform = affine_from(&mut input);
     }
-    world.follow_instances();
+    let u = world.follow_instances();
     check_accel(&world, &settings);
     let fresh = World::new(world.scene.clone(), &settings);
-    assert_eq!(format!("{:?}", world.accel.tlas.nodes), format!("{:?}", fresh.accel.tlas.nodes), "moved TLAS");
-    assert_eq!(world.accel.tlas.instance_ids, fresh.accel.tlas.instance_ids);
+    if u.tlas_rebuilt {
+        assert_eq!(format!("{:?}", world.accel.tlas.nodes), format!("{:?}", fresh.accel.tlas.nodes), "moved TLAS");
+        assert_eq!(world.accel.tlas.instance_ids, fresh.accel.tlas.instance_ids);
+    }
+    assert_eq!(format!("{:?}", world.accel.instances), format!("{:?}", fresh.accel.instances), "moved instances");
     assert_eq!(world.accel.lone_instance, fresh.accel.lone_instance);
+    let mut moved = world.scene.meshes[0].positions.clone();
+    for p in &mut moved {
+        if input.is_empty() {
+            return;
+        }
+        *p = input.vec3();
+    }
+    world.scene.meshes[0].positions.clone_from(&moved);
+    world.follow_scene(&[0]);
+    check_accel(&world, &settings);
+    let fresh = World::new(world.scene.clone(), &settings);
+    let rays: Vec<Ray> = moved
+        .iter()
+        .take(64)
+        .enumerate()
+        .map(|(i, &p)| {
+            let d = Vec3::new((i as f32).sin(), (i as f32 * 0.7).cos(), 0.3);
+            Ray::new(p - d * 10.0, d, 0.0, f32::INFINITY)
+        })
+        .collect();
+    let (a, b) = (compare_modes(&world.accel, &rays), compare_modes(&fresh.accel, &rays));
+    if !scene_sane(&world) {
+        return;
+    }
+    for (i, r) in rays.iter().enumerate() {
+        let same = a.0[i].t.to_bits() == b.0[i].t.to_bits() && (a.0[i].instance, a.0[i].primitive) == (b.0[i].instance, b.0[i].primitive);
+        assert!(same && a.1[i] == b.1[i], "refitted and fresh BVHs differ on {r:?}: {:?} vs {:?}", a.0[i], b.0[i]);
+    }
+}
+
+/// Within 1e+-10 (0 allowed): where the triangle test's t means something
+/// (see `traverse`).
+fn sane(x: f32) -> bool {
+    x == 0.0 || (x.abs() >= 1e-10 && x.abs() <= 1e10)
+}
+
+fn sane_v(v: Vec3) -> bool {
+    sane(v.x) && sane(v.y) && sane(v.z)
+}
+
+/// The vertices and instance matrices are all `sane`.
+fn scene_sane(world: &World) -> bool {
+    world.scene.meshes[0].positions.iter().all(|&p| sane_v(p))
+        && world.scene.instances.iter().all(|i| i.transform.to_cols_array().iter().all(|&x| sane(x)))
 }
 
 /// Traversal of arbitrary rays through an arbitrary scene equals the brute
@@ -186,11 +239,8 @@ pub fn traverse(data: &[u8]) {
     // so BVH culling and the brute force may then disagree: compared only
     // when the ray, the instance matrices and the vertices stay within
     // 1e+-10, and t within 1e+-20 (findings kept in tests/fuzz_regressions.rs).
-    let sane = |x: f32| x == 0.0 || (x.abs() >= 1e-10 && x.abs() <= 1e10);
     let sane_t = |x: f32| x == 0.0 || x.is_infinite() || (x.abs() >= 1e-20 && x.abs() <= 1e20);
-    let sane_v = |v: Vec3| sane(v.x) && sane(v.y) && sane(v.z);
-    let scene_sane = world.scene.meshes[0].positions.iter().all(|&p| sane_v(p))
-        && world.scene.instances.iter().all(|i| i.transform.to_cols_array().iter().all(|&x| sane(x)));
+    let scene_sane = scene_sane(&world);
     let traced: Vec<u32> = accel.tlas.instance_ids.clone();
     let mesh = &world.scene.meshes[0];
     for (r, (h, o)) in rays.iter().zip(hits.iter().zip(&occ)) {

@@ -122,9 +122,15 @@ impl Loader {
     /// Rebuilds the BVHs of `scene` (the one shown, named `label`) with
     /// `build` on a new thread, superseding any load in progress.
     pub fn rebuild(&mut self, label: PathBuf, scene: Scene, build: BuildSettings) {
-        log::info!("rebuilding {} with the {} builder ...", label.display(), build.builder);
+        log::info!(
+            "rebuilding {} with the {} BLAS and {} TLAS builders ...",
+            label.display(),
+            build.builder,
+            build.tlas_builder
+        );
         self.spawn(label, true, move |stage| {
-            stage(&format!("building BVH ({}, {} triangles)", build.builder, scene.instanced_triangle_count()));
+            let what = format!("{} BLAS, {} TLAS", build.builder, build.tlas_builder);
+            stage(&format!("building BVH ({what}, {} triangles)", scene.instanced_triangle_count()));
             Ok(World::new(scene, &build))
         });
     }
@@ -233,17 +239,19 @@ mod tests {
     }
 
     #[test]
-    fn a_rebuild_builds_the_same_scene_with_the_new_builder() {
-        use raypack::accel::Builder;
+    fn a_rebuild_builds_the_same_scene_with_the_new_builders() {
+        use raypack::accel::{Builder, TlasBuilder};
         let mut loader = Loader::new(Arc::new(|| {}));
         let scene = raypack::scene::procedural::default_scene();
         let triangles = scene.instanced_triangle_count();
-        let build = BuildSettings::default().with_builder(Builder::Sbvh);
+        let other = TlasBuilder::ALL.into_iter().find(|&t| t != TlasBuilder::default()).unwrap();
+        let build = BuildSettings { tlas_builder: other, ..BuildSettings::default().with_builder(Builder::Sbvh) };
         loader.rebuild(PathBuf::from("default"), scene, build);
         assert!(loader.status().is_some_and(|s| s.path == Path::new("default")));
         let loaded = wait(&mut loader).unwrap_or_else(|f| panic!("{}", f.message));
         assert!(loaded.rebuilt);
         assert_eq!(loaded.world.accel.settings.builder, Builder::Sbvh);
+        assert_eq!(loaded.world.accel.settings.tlas_builder, other);
         assert_eq!(loaded.world.scene.instanced_triangle_count(), triangles);
         assert!(loader.status().is_none());
     }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use egui::{Color32, RichText, Ui};
 
-use raypack::accel::{AccelStats, Builder};
+use raypack::accel::{AccelStats, Builder, TlasBuilder};
 use raypack::config::{Action, KeyBindings, LightConfig, Upscale, ViewConfig};
 use raypack::render::{
     Breakdown, DebugView, FrameUpdate, Mode, RayKind, RayOrder, RenderPlan, RenderSettings, RenderStats, World,
@@ -39,8 +39,8 @@ pub enum Command {
     SelectCamera(usize),
     /// Copy the camera as `--eye/--target/--up/--fov` options.
     CopyCamera,
-    /// Rebuild the scene's BLASes with this builder (in the background).
-    Rebuild(Builder),
+    /// Rebuild the scene's BVHs with these BLAS and TLAS builders (in the background).
+    Rebuild(Builder, TlasBuilder),
     /// Start a quick `bench --error` sweep of the view (in the background).
     QuickSweep,
     CancelSweep,
@@ -601,13 +601,23 @@ fn scene(ui: &mut Ui, facts: &Facts<'_>, commands: &mut Vec<Command>) {
     if let Some(p) = facts.scene_path {
         ui.weak(p.display().to_string());
     }
-    let shown = facts.world.accel.settings.builder;
-    egui::ComboBox::from_label("BLAS builder (rebuilds in the background)").selected_text(shown.name()).show_ui(
+    let (blas, tlas) = (facts.world.accel.settings.builder, facts.world.accel.settings.tlas_builder);
+    egui::ComboBox::from_label("BLAS builder (rebuilds in the background)").selected_text(blas.name()).show_ui(
         ui,
         |ui| {
             for b in Builder::ALL {
-                if ui.selectable_label(b == shown, b.name()).clicked() && b != shown {
-                    commands.push(Command::Rebuild(b));
+                if ui.selectable_label(b == blas, b.name()).clicked() && b != blas {
+                    commands.push(Command::Rebuild(b, tlas));
+                }
+            }
+        },
+    );
+    egui::ComboBox::from_label("TLAS builder (rebuilds in the background)").selected_text(tlas.name()).show_ui(
+        ui,
+        |ui| {
+            for t in TlasBuilder::ALL {
+                if ui.selectable_label(t == tlas, t.name()).clicked() && t != tlas {
+                    commands.push(Command::Rebuild(blas, t));
                 }
             }
         },

@@ -830,8 +830,9 @@ impl App {
                 }
                 self.overlay.copied = Some(text);
             }
-            Command::Rebuild(builder) => {
+            Command::Rebuild(builder, tlas_builder) => {
                 self.config.bvh.builder = builder;
+                self.config.bvh.tlas_builder = tlas_builder;
                 let mut scene = self.current.world.scene.clone();
                 // The loaded lights: the light controls are applied again on arrival.
                 scene.lights = self.current.base_lights.clone();
