@@ -344,9 +344,10 @@ fn modes_match_single_metal_rough_spheres() {
 /// With a valid mask, inactive rays keep whatever their hit (or occlusion
 /// flag) held and active ones get exactly `single`'s unmasked answer, in
 /// every mode, for masks that are empty, full, sparse and dense.
-/// Animated scenes posed at several times: the TLAS rebuilt over moved
-/// instances (and the lone-instance shortcut recomputed) answers alike in
-/// every mode.
+/// Animated scenes posed at several times: the TLAS updated over moved
+/// instances (and the lone-instance shortcut recomputed) and the refitted
+/// BLAS of a skinned mesh (the Fox; exact mode's f64 copy follows it)
+/// answer alike in every mode.
 #[test]
 fn modes_match_single_at_animation_times() {
     let animated = [
@@ -355,6 +356,7 @@ fn modes_match_single_at_animation_times() {
         ("CesiumMilkTruck", Some("CesiumMilkTruck/glTF/CesiumMilkTruck.gltf"), &[0.0, 0.2, 0.71, 1.1][..], 5_000),
         ("BoxAnimated", Some("BoxAnimated/glTF-Binary/BoxAnimated.glb"), &[0.0, 0.9, 1.7, 3.0][..], 5_000),
         ("AnimatedCube", Some("AnimatedCube/glTF/AnimatedCube.gltf"), &[0.4, 1.5][..], 3_000),
+        ("Fox", Some("Fox/glTF-Binary/Fox.glb"), &[0.2, 1.7, 3.1][..], 3_000),
     ];
     for (k, (name, path, times, random)) in animated.into_iter().enumerate() {
         let scene = match path {

@@ -778,9 +778,8 @@ fn refitted_blases_keep_the_invariants_and_trace_like_the_brute_force() {
                 })
                 .collect();
             let mesh = soup("moving", &tris);
-            let placed: Vec<(u32, Affine3A)> = (0..4)
-                .map(|_| (0, Affine3A::from_rotation_translation(rng.rotation(), rng.unit() * 30.0)))
-                .collect();
+            let placed: Vec<(u32, Affine3A)> =
+                (0..4).map(|_| (0, Affine3A::from_rotation_translation(rng.rotation(), rng.unit() * 30.0))).collect();
             let mut w = World::new(scene_of(vec![mesh], &placed), &settings);
             for frame in 0..4 {
                 let what = format!("{} leaf {} {n} tris frame {frame}", settings.builder, settings.max_leaf_size);
@@ -803,9 +802,16 @@ fn refitted_blases_keep_the_invariants_and_trace_like_the_brute_force() {
                 refits += u.blas_refits;
                 rebuilds += u.blas_rebuilds;
                 // Refitted, rebuilt (a refit refused, or due), or both.
-                assert!(u.blas_refits + u.blas_rebuilds >= 1 && u.blas_refits.max(u.blas_rebuilds) == 1, "{what}: {u:?}");
+                assert!(
+                    u.blas_refits + u.blas_rebuilds >= 1 && u.blas_refits.max(u.blas_rebuilds) == 1,
+                    "{what}: {u:?}"
+                );
                 if frame == 3 {
-                    assert_eq!((u.blas_refits, u.blas_rebuilds), (0, 1), "{what}: collapsed triangles cannot be refitted");
+                    assert_eq!(
+                        (u.blas_refits, u.blas_rebuilds),
+                        (0, 1),
+                        "{what}: collapsed triangles cannot be refitted"
+                    );
                 }
                 check_accel(&what, &w, &settings);
                 let oracle = Oracle::new(&w);

@@ -641,7 +641,7 @@ fn scene(ui: &mut Ui, facts: &Facts<'_>, commands: &mut Vec<Command>) {
             "BLAS",
             format!(
                 "{}: {} trees, {} nodes, {} leaves, depth {}, SAH {:.2}, references x{:.3}",
-                shown,
+                blas,
                 a.blas_count,
                 a.blas_nodes,
                 a.blas_leaves,

@@ -56,6 +56,11 @@ impl Rebuilds {
         }
     }
 
+    /// Whether no rebuild is running (nothing to install).
+    pub fn is_idle(&self) -> bool {
+        self.running.is_empty()
+    }
+
     /// Installs the finished rebuilds made for `world` (`serial`); returns
     /// how many.
     pub fn install(&mut self, serial: u64, world: &mut World) -> usize {
@@ -99,7 +104,7 @@ mod tests {
         }
         assert_eq!(installed, 1);
         assert_eq!(world.accel.updates.blas_rebuilds, before + 1);
-        assert!(rebuilds.running.is_empty());
+        assert!(rebuilds.is_idle());
         world.accel.blases[0].validate(&world.accel.settings).unwrap();
         // A rebuild for another world is dropped.
         rebuilds.start(8, &world, &[0]);

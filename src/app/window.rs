@@ -636,7 +636,7 @@ impl App {
             self.playback.advance(dt);
         }
         let serial = self.current.serial;
-        if let Some(world) = Arc::get_mut(&mut self.current.world) {
+        if let (false, Some(world)) = (self.rebuilds.is_idle(), Arc::get_mut(&mut self.current.world)) {
             // The same vertices, a better tree: the hits (and the image) do not change.
             if self.tracer.install(|| self.rebuilds.install(serial, world)) > 0 {
                 self.current.accel = world.accel.stats();
