@@ -36,8 +36,8 @@ use super::loader::{self, Loader};
 use super::overlay::{self, Command, Controls, Facts, Level, Overlay, Refinement};
 use super::playback::Playback;
 use super::present::{EguiFrame, PresentParams, Presenter, FRAME_FORMAT};
-use super::sweep::{self, Outcome, QuickSweep};
 use super::rebuilds::Rebuilds;
+use super::sweep::{self, Outcome, QuickSweep};
 use super::ViewOptions;
 
 /// Sent by worker threads to wake the event loop.
