@@ -1075,9 +1075,20 @@ impl App {
         }
         // `--frames N` ends on a full-resolution frame (the screenshot's), so
         // frames traced at the adaptive scale do not count towards the end.
+        // A playing animation keeps the view moving, and so at the adaptive
+        // scale: once N frames are shown it pauses, and the still view's
+        // next frame is the full-resolution one.
         let full = render_size(self.window_size(), self.controls.view.resolution_scale) == [w, h];
-        if self.frames_limit.is_some_and(|n| self.presented >= n) && full {
-            self.quit(event_loop);
+        if self.frames_limit.is_some_and(|n| self.presented >= n) {
+            if full {
+                self.quit(event_loop);
+            } else if self.playback.playing {
+                self.playback.playing = false;
+                log::info!(
+                    "animation paused after {} presented frames, for a full-resolution last frame",
+                    self.presented
+                );
+            }
         }
     }
 }
