@@ -32,6 +32,20 @@ fn text(o: &Output) -> (String, String) {
 /// The number printed right after the first `key` in `s` (up to a space,
 /// comma, parenthesis or semicolon). Panics when absent or unparsable;
 /// "NaN" and "inf" parse, so callers check what they need (`finite`).
+/// Runs `raypack render ARGS --out NAME.png --json NAME.json`, which must
+/// succeed, and returns its stdout, the JSON breakdown and the image.
+fn render_json(args: &[&str], name: &str) -> (String, serde_json::Value, image::RgbImage) {
+    let (out, json) = (tmp(&format!("{name}.png")), tmp(&format!("{name}.json")));
+    let mut all = vec!["render"];
+    all.extend_from_slice(args);
+    all.extend(["--out", out.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    let o = raypack(&all);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    let v = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (stdout, v, image::open(&out).unwrap().to_rgb8())
+}
+
 fn number_after(s: &str, key: &str) -> f64 {
     let (_, rest) = s.split_once(key).unwrap_or_else(|| panic!("no {key:?} in {s}"));
     let token: String = rest.trim_start().chars().take_while(|c| !" ,();".contains(*c)).collect();
@@ -170,23 +184,7 @@ fn check_image_content(scene: &raypack::scene::Scene, img: &image::RgbImage) {
 
 #[test]
 fn render_json_breakdown_adds_up_to_the_frame() {
-    let (out, json) = (tmp("json.png"), tmp("frame.json"));
-    let o = raypack(&[
-        "render",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-        "--width",
-        "96",
-        "--height",
-        "64",
-        "--threads",
-        "2",
-    ]);
-    let (stdout, stderr) = text(&o);
-    assert!(o.status.success(), "{stderr}");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (stdout, v, _) = render_json(&["--width", "96", "--height", "64", "--threads", "2"], "frame");
     let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {v}"));
     let sum = f("trace_ms") + f("shade_ms") + f("generate_ms") + f("other_ms");
     assert!((sum - f("frame_ms")).abs() < 1e-6 * f("frame_ms").max(1.0), "{v}");
@@ -603,29 +601,9 @@ fn bench_takes_a_camera_a_light_and_the_diffuse_kind() {
 
 #[test]
 fn render_time_poses_the_swarm_and_a_still_scene_rebuilds_nothing() {
-    let json = tmp("swarm.json");
     let render = |scene: &str, time: &str| {
-        let out = tmp(&format!("{scene}-{time}.png"));
-        let o = raypack(&[
-            "render",
-            scene,
-            "--time",
-            time,
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-            "--width",
-            "48",
-            "--height",
-            "32",
-            "--threads",
-            "2",
-        ]);
-        let (stdout, stderr) = text(&o);
-        assert!(o.status.success(), "{stderr}");
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        (stdout, v, image::open(&out).unwrap().to_rgb8())
+        let args = [scene, "--time", time, "--width", "48", "--height", "32", "--threads", "2"];
+        render_json(&args, &format!("{scene}-{time}"))
     };
     let (stdout, v, at1) = render("swarm", "1");
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {v}"));
@@ -647,20 +625,7 @@ fn render_time_poses_the_swarm_and_a_still_scene_rebuilds_nothing() {
     assert_eq!(v["animation"]["instances_moved"].as_u64(), Some(0), "{v}");
     assert!(stdout.contains("pose: 0 instances moved, TLAS kept"), "{stdout}");
     // Without --time: no pose, no update.
-    let out = tmp("still.png");
-    let o = raypack(&[
-        "render",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-        "--width",
-        "16",
-        "--height",
-        "16",
-    ]);
-    assert!(o.status.success());
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (_, v, _) = render_json(&["--width", "16", "--height", "16"], "still");
     assert_eq!((f(&v, "update_ms"), f(&v, "rebuild_ms")), (0.0, 0.0));
     assert!(v["animation"].is_null() && v["updates"]["updates"].as_u64() == Some(0), "{v}");
 }

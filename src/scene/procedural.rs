@@ -10,7 +10,7 @@
 use std::f32::consts::{PI, TAU};
 use std::sync::Arc;
 
-use glam::{Affine3A, Quat, Vec2, Vec3, Vec4};
+use glam::{Affine3A, Quat, Vec2, Vec3};
 
 use super::animation::Motion;
 use super::material::{Image, Sampler, Texture, TextureRef};
@@ -34,66 +34,17 @@ pub fn default_scene() -> Scene {
     let floor_mat = push(
         &mut scene.materials,
         Material {
-            name: "checker floor".into(),
-            base_color: Vec4::new(0.9, 0.9, 0.9, 1.0),
             base_color_texture: Some(TextureRef { texture: 0, transform: None }),
-            metallic: 0.0,
-            roughness: 0.8,
-            ..Material::default()
+            ..plain("checker floor", Vec3::splat(0.9), 0.0, 0.8)
         },
     );
-    let mirror_mat = push(
-        &mut scene.materials,
-        Material {
-            name: "mirror".into(),
-            base_color: Vec4::new(0.95, 0.95, 0.97, 1.0),
-            metallic: 1.0,
-            roughness: 0.0,
-            ..Material::default()
-        },
-    );
-    let frame_mat = push(
-        &mut scene.materials,
-        Material {
-            name: "mirror frame".into(),
-            base_color: Vec4::new(0.25, 0.12, 0.06, 1.0),
-            metallic: 0.0,
-            roughness: 0.6,
-            ..Material::default()
-        },
-    );
-    let knot_mat = push(
-        &mut scene.materials,
-        Material {
-            name: "gold".into(),
-            base_color: Vec4::new(1.0, 0.76, 0.33, 1.0),
-            metallic: 1.0,
-            roughness: 0.2,
-            ..Material::default()
-        },
-    );
-    let sphere_mat = push(
-        &mut scene.materials,
-        Material {
-            name: "red plastic".into(),
-            base_color: Vec4::new(0.8, 0.1, 0.08, 1.0),
-            metallic: 0.0,
-            roughness: 0.4,
-            ..Material::default()
-        },
-    );
+    let mirror_mat = push(&mut scene.materials, plain("mirror", Vec3::new(0.95, 0.95, 0.97), 1.0, 0.0));
+    let frame_mat = push(&mut scene.materials, plain("mirror frame", Vec3::new(0.25, 0.12, 0.06), 0.0, 0.6));
+    let knot_mat = push(&mut scene.materials, plain("gold", Vec3::new(1.0, 0.76, 0.33), 1.0, 0.2));
+    let sphere_mat = push(&mut scene.materials, plain("red plastic", Vec3::new(0.8, 0.1, 0.08), 0.0, 0.4));
     let glass_mat = push(
         &mut scene.materials,
-        Material {
-            name: "glass".into(),
-            base_color: Vec4::ONE,
-            metallic: 0.0,
-            roughness: 0.0,
-            transmission: 1.0,
-            ior: 1.5,
-            double_sided: true,
-            ..Material::default()
-        },
+        Material { transmission: 1.0, ior: 1.5, double_sided: true, ..plain("glass", Vec3::ONE, 0.0, 0.0) },
     );
 
     let floor = push(&mut scene.meshes, grid("floor", 24.0, 8, floor_mat, 6.0));
@@ -134,22 +85,7 @@ pub fn default_scene() -> Scene {
         Affine3A::from_scale_rotation_translation(Vec3::splat(0.8), Quat::IDENTITY, Vec3::new(1.4, 0.8, 2.2)),
     );
 
-    scene.lights.push(Light {
-        name: "key light".into(),
-        kind: LightKind::Point,
-        intensity: Vec3::new(1.0, 0.95, 0.85) * 90.0,
-        position: Vec3::new(3.0, 7.0, 4.0),
-        direction: Vec3::NEG_Y,
-        range: None,
-    });
-    scene.lights.push(Light {
-        name: "fill light".into(),
-        kind: LightKind::Directional,
-        intensity: Vec3::new(0.35, 0.4, 0.5),
-        position: Vec3::ZERO,
-        direction: Vec3::new(-0.4, -1.0, -0.2).normalize(),
-        range: None,
-    });
+    scene.lights.extend(key_and_fill_lights(90.0, Vec3::new(3.0, 7.0, 4.0)));
     scene.cameras.push(Camera::look_at(
         "overview",
         Vec3::new(0.0, 4.2, 10.5),
@@ -179,13 +115,6 @@ pub const SWARM_PERIOD: f32 = 20.0;
 pub fn swarm_scene() -> Scene {
     let mut scene = Scene { name: "swarm".into(), lights_from_file: true, ..Default::default() };
     scene.textures.push(checker_texture(256, 8));
-    let plain = |name: &str, rgb: Vec3, metallic: f32, roughness: f32| Material {
-        name: name.into(),
-        base_color: rgb.extend(1.0),
-        metallic,
-        roughness,
-        ..Material::default()
-    };
     let floor_mat = push(
         &mut scene.materials,
         Material {
@@ -208,22 +137,7 @@ pub fn swarm_scene() -> Scene {
         scene.instances.push(Instance { mesh, transform: swarm_motion(i, 0.0), name: format!("mover {i}") });
     }
     scene.motion = Some(Motion::Procedural { name: "orbits".into(), duration: SWARM_PERIOD, transform: swarm_motion });
-    scene.lights.push(Light {
-        name: "key light".into(),
-        kind: LightKind::Point,
-        intensity: Vec3::new(1.0, 0.95, 0.85) * 400.0,
-        position: Vec3::new(4.0, 16.0, 6.0),
-        direction: Vec3::NEG_Y,
-        range: None,
-    });
-    scene.lights.push(Light {
-        name: "fill light".into(),
-        kind: LightKind::Directional,
-        intensity: Vec3::new(0.35, 0.4, 0.5),
-        position: Vec3::ZERO,
-        direction: Vec3::new(-0.4, -1.0, -0.2).normalize(),
-        range: None,
-    });
+    scene.lights.extend(key_and_fill_lights(400.0, Vec3::new(4.0, 16.0, 6.0)));
     scene.cameras.push(Camera::look_at(
         "overview",
         Vec3::new(0.0, 9.0, 24.0),
@@ -261,6 +175,34 @@ fn swarm_motion(i: usize, t: f32) -> Affine3A {
     // Knots (every third instance, see `swarm_scene`) are smaller meshes: twice the size.
     let scale = (0.15 + 0.25 * h(7)) * if i.is_multiple_of(3) { 2.0 } else { 1.0 };
     Affine3A::from_scale_rotation_translation(Vec3::splat(scale), spin, ring + Vec3::Y * height)
+}
+
+/// An untextured opaque material.
+fn plain(name: &str, rgb: Vec3, metallic: f32, roughness: f32) -> Material {
+    Material { name: name.into(), base_color: rgb.extend(1.0), metallic, roughness, ..Material::default() }
+}
+
+/// The embedded scenes' lights: a warm point light of `power` at
+/// `position` and a dim bluish directional fill from above.
+fn key_and_fill_lights(power: f32, position: Vec3) -> [Light; 2] {
+    [
+        Light {
+            name: "key light".into(),
+            kind: LightKind::Point,
+            intensity: Vec3::new(1.0, 0.95, 0.85) * power,
+            position,
+            direction: Vec3::NEG_Y,
+            range: None,
+        },
+        Light {
+            name: "fill light".into(),
+            kind: LightKind::Directional,
+            intensity: Vec3::new(0.35, 0.4, 0.5),
+            position: Vec3::ZERO,
+            direction: Vec3::new(-0.4, -1.0, -0.2).normalize(),
+            range: None,
+        },
+    ]
 }
 
 fn push<T>(v: &mut Vec<T>, x: T) -> u32 {
