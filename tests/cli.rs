@@ -634,7 +634,6 @@ fn render_time_poses_the_swarm_and_a_still_scene_rebuilds_nothing() {
 /// refitted, in `stats` and in `render --json`.
 #[test]
 fn a_skinned_scene_reports_its_refits() {
-    let out = tmp("skin.png");
     let Some(skin) = resources::scene_file("SimpleSkin/glTF/SimpleSkin.gltf") else { return };
     let o = raypack(&["stats", skin.to_str().unwrap(), "--time", "1"]);
     let (stdout, stderr) = text(&o);
@@ -645,28 +644,13 @@ fn a_skinned_scene_reports_its_refits() {
         stdout.contains("pose: 0 instances moved, TLAS refitted, 1 meshes deformed (1 BLAS refits, 0 rebuilds)"),
         "{stdout}"
     );
-    let json = tmp("skin.json");
-    let o = raypack(&[
-        "render",
-        skin.to_str().unwrap(),
-        "--time",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-        "--width",
-        "16",
-        "--height",
-        "16",
-    ]);
-    assert!(o.status.success(), "{}", text(&o).1);
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (_, v, _) = render_json(&[skin.to_str().unwrap(), "--time", "1", "--width", "16", "--height", "16"], "skin");
     assert!(v["refit_ms"].as_f64().is_some_and(|ms| ms > 0.0), "{v}");
     assert_eq!(v["animation"]["meshes_deformed"].as_u64(), Some(1), "{v}");
     assert_eq!(v["animation"]["blas_refits"].as_u64(), Some(1), "{v}");
     assert_eq!(v["updates"]["blas_refits"].as_u64(), Some(1), "{v}");
     // bench --deform plays each animation's loop frame by frame.
+    let json = tmp("skin-deform.json");
     let o = raypack(&[
         "bench",
         "--deform",
