@@ -504,24 +504,12 @@ fn run_refit(args: &BenchArgs) -> Result<()> {
         rayon::current_num_threads(),
         bench::cpu_model()
     );
-    let mut rows = Vec::new();
-    for path in &scene_paths(args) {
-        let settings = BuildSettings {
-            builder: args.builders.first().copied().unwrap_or_default(),
-            tlas_builder: args.tlas_builder,
-            split_alpha: args.split_alpha,
-            ..Default::default()
-        };
-        let world = World::new(load_scene(args, path, args.geometry_only)?, &settings);
-        rows.extend(bench::refit::run(&world, &opts, |line| println!("{line}")).map_err(anyhow::Error::msg)?);
-    }
-    if let Some(path) = &args.json {
-        write_json(path, &rows)?;
-    }
-    if rows.iter().any(|r| !r.identical) {
-        bail!("refitted and rebuilt BVHs gave different hits");
-    }
-    Ok(())
+    per_world(
+        args,
+        |world| bench::refit::run(world, &opts, |line| println!("{line}")),
+        |r| r.identical,
+        "refitted and rebuilt BVHs gave different hits",
+    )
 }
 
 /// `bench --deform`.
@@ -542,22 +530,39 @@ fn run_deform(args: &BenchArgs) -> Result<()> {
         rayon::current_num_threads(),
         bench::cpu_model()
     );
+    per_world(
+        args,
+        |world| bench::deform::run(world, &opts, |line| println!("{line}")),
+        |r| r.identical,
+        "updated and freshly built BVHs gave different hits",
+    )
+}
+
+/// Runs `bench_one` on a world of each scene (built with the first
+/// `--builder` and the `--tlas-builder`), writes all rows to `--json`, and
+/// fails with `differ` when a row's hits were not `identical`.
+fn per_world<R: serde::Serialize>(
+    args: &BenchArgs,
+    mut bench_one: impl FnMut(&World) -> Result<Vec<R>, String>,
+    identical: impl Fn(&R) -> bool,
+    differ: &str,
+) -> Result<()> {
+    let settings = BuildSettings {
+        builder: args.builders.first().copied().unwrap_or_default(),
+        tlas_builder: args.tlas_builder,
+        split_alpha: args.split_alpha,
+        ..Default::default()
+    };
     let mut rows = Vec::new();
     for path in &scene_paths(args) {
-        let settings = BuildSettings {
-            builder: args.builders.first().copied().unwrap_or_default(),
-            tlas_builder: args.tlas_builder,
-            split_alpha: args.split_alpha,
-            ..Default::default()
-        };
         let world = World::new(load_scene(args, path, args.geometry_only)?, &settings);
-        rows.extend(bench::deform::run(&world, &opts, |line| println!("{line}")).map_err(anyhow::Error::msg)?);
+        rows.extend(bench_one(&world).map_err(anyhow::Error::msg)?);
     }
     if let Some(path) = &args.json {
         write_json(path, &rows)?;
     }
-    if rows.iter().any(|r| !r.identical) {
-        bail!("updated and freshly built BVHs gave different hits");
+    if !rows.iter().all(identical) {
+        bail!("{differ}");
     }
     Ok(())
 }
