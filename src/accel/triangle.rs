@@ -170,7 +170,7 @@ fn edge(ax: f32, ay: f32, bx: f32, by: f32) -> f32 {
 /// Both faces are hit. Degenerate (zero-area) triangles never hit.
 #[inline(always)]
 pub fn intersect(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32) -> Option<TriHit> {
-    intersect_doubting(ray, v0, v1, v2, tmax, &mut false)
+    woop(ray, v0, v1, v2, tmax, None, &mut false, true)
 }
 
 /// [`intersect`], setting `doubt` when the ray's [`EdgeError`] (exact mode)
@@ -179,7 +179,7 @@ pub fn intersect(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32) -> Optio
 /// `lanes::woop_sheared` perform the same checks.
 #[inline(always)]
 pub fn intersect_doubting(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32, doubt: &mut bool) -> Option<TriHit> {
-    woop(ray, v0, v1, v2, tmax, doubt, true)
+    woop(ray, v0, v1, v2, tmax, ray.edge, doubt, true)
 }
 
 /// The values (t, u, v) `intersect` computes for the triangle, whether it
@@ -188,13 +188,24 @@ pub fn intersect_doubting(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32,
 /// a triangle the f64 re-evaluation found.
 pub fn plane_hit(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3) -> TriHit {
     let none = TriHit { t: f32::NAN, u: f32::NAN, v: f32::NAN };
-    woop(ray, v0, v1, v2, f32::INFINITY, &mut false, false).unwrap_or(none)
+    woop(ray, v0, v1, v2, f32::INFINITY, None, &mut false, false).unwrap_or(none)
 }
 
 /// The watertight test; `reject`: return None for a miss (else the values
-/// of any triangle with a non-zero determinant).
+/// of any triangle with a non-zero determinant). `exact`: exact mode's
+/// checks (a constant None compiles them away).
 #[inline(always)]
-fn woop(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32, doubt: &mut bool, reject: bool) -> Option<TriHit> {
+#[allow(clippy::too_many_arguments)]
+fn woop(
+    ray: &RayPre,
+    v0: Vec3,
+    v1: Vec3,
+    v2: Vec3,
+    tmax: f32,
+    exact: Option<EdgeError>,
+    doubt: &mut bool,
+    reject: bool,
+) -> Option<TriHit> {
     let (kx, ky, kz) = (ray.kx, ray.ky, ray.kz);
     let a = v0 - ray.origin;
     let b = v1 - ray.origin;
@@ -208,7 +219,7 @@ fn woop(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32, doubt: &mut bool,
     let u = edge(cx, cy, bx, by);
     let v = edge(ax, ay, cx, cy);
     let w = edge(bx, by, ax, ay);
-    let near = ray.edge.map(|e| e.near_edge([ax, ay, bx, by, cx, cy], [a[kz], b[kz], c[kz]], [u, v, w]));
+    let near = exact.map(|e| e.near_edge([ax, ay, bx, by, cx, cy], [a[kz], b[kz], c[kz]], [u, v, w]));
     if let Some((true, _)) = near {
         *doubt = true;
     }
@@ -225,7 +236,7 @@ fn woop(ray: &RayPre, v0: Vec3, v1: Vec3, v2: Vec3, tmax: f32, doubt: &mut bool,
     let t_scaled = u * az + v * bz + w * cz;
     let inv_det = 1.0 / det;
     let t = t_scaled * inv_det;
-    if let (Some(e), Some((_, bound))) = (ray.edge, near) {
+    if let (Some(e), Some((_, bound))) = (exact, near) {
         if e.near_interval(bound, det, [az, bz, cz], ray.sz, t, ray.tmin, tmax) {
             *doubt = true;
         }

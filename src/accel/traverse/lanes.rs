@@ -630,13 +630,14 @@ struct GroupRay<F> {
     sy: F,
     sz: F,
     tmin: F,
-    /// Exact mode: the lanes' `EdgeError` (rel, abs).
-    edge: Option<[F; 2]>,
+    /// Exact mode: the lanes' `EdgeError` (rel, abs); zero without.
+    edge: [F; 2],
 }
 
 impl<F: Float> GroupRay<F> {
+    /// The constants of group `b..`; `EXACT`: with the lanes' `EdgeError`.
     #[inline(always)]
-    fn load<S: Simd<F = F>>(s: S, r: &Soa, b: usize) -> GroupRay<F> {
+    fn load<S: Simd<F = F>, const EXACT: bool>(s: S, r: &Soa, b: usize) -> GroupRay<F> {
         GroupRay {
             okx: s.load(&r.okx[b..]),
             oky: s.load(&r.oky[b..]),
@@ -645,7 +646,7 @@ impl<F: Float> GroupRay<F> {
             sy: s.load(&r.sy[b..]),
             sz: s.load(&r.sz[b..]),
             tmin: s.load(&r.tmin[b..]),
-            edge: r.exact.then(|| [s.load(&r.edge_rel[b..]), s.load(&r.edge_abs[b..])]),
+            edge: if EXACT { [s.load(&r.edge_rel[b..]), s.load(&r.edge_abs[b..])] } else { [s.splat(0.0); 2] },
         }
     }
 }
@@ -754,7 +755,7 @@ pub(crate) type Candidates<S> = (<S as Simd>::M, <S as Simd>::F, <S as Simd>::F,
 /// the lanes hit in `[tmin, tmax]`, and t, u, v. Per lane exactly
 /// `triangle::intersect` (edge functions recomputed in f64 when zero).
 #[inline(always)]
-fn woop<S: Simd, P: Pick<S>>(
+fn woop<S: Simd, P: Pick<S>, const EXACT: bool>(
     s: S,
     p: &P,
     r: &GroupRay<S::F>,
@@ -771,7 +772,7 @@ fn woop<S: Simd, P: Pick<S>>(
         [b0 - r.okx, b1 - r.oky, b2 - r.okz],
         [c0 - r.okx, c1 - r.oky, c2 - r.okz],
     ];
-    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, tmax, active, r.edge, doubt)
+    woop_sheared::<S, EXACT>(s, rel, [r.sx, r.sy, r.sz], r.tmin, tmax, active, r.edge, doubt)
 }
 
 /// The watertight test on the three vertices relative to the ray origin,
@@ -781,20 +782,21 @@ fn woop<S: Simd, P: Pick<S>>(
 /// `triangle::intersect`, in its order, whatever a lane holds (a ray of a
 /// packet or a triangle of a leaf).
 ///
-/// Exact mode (`edge`: the lanes' `EdgeError` rel and abs): sets the bits
-/// of `doubt.lanes` for the active lanes whose answer rounding could have
-/// decided, by the checks of `EdgeError::near_edge` and `near_interval`,
-/// lane by lane, and stores the lanes' t error bound in `doubt.t_err`.
+/// `EXACT` (exact mode; `edge`: the lanes' `EdgeError` rel and abs): sets
+/// the bits of `doubt.lanes` for the active lanes whose answer rounding
+/// could have decided, by the checks of `EdgeError::near_edge` and
+/// `near_interval`, lane by lane, and stores the lanes' t error bound in
+/// `doubt.t_err`. Without, `edge` and `doubt` are unused and compiled away.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn woop_sheared<S: Simd>(
+pub(crate) fn woop_sheared<S: Simd, const EXACT: bool>(
     s: S,
     rel: [[S::F; 3]; 3],
     [sx, sy, sz]: [S::F; 3],
     tmin: S::F,
     tmax: S::F,
     active: S::M,
-    edge: Option<[S::F; 2]>,
+    [er, ea]: [S::F; 2],
     doubt: &mut Doubt<S::F>,
 ) -> Option<Candidates<S>> {
     let [a, b, c] = rel;
@@ -817,13 +819,12 @@ pub(crate) fn woop_sheared<S: Simd>(
     }
     // Exact mode: `EdgeError::near_edge` per lane (no closure: it would
     // not be compiled with the kernel's target features).
-    let mut bound = None;
-    if let Some([er, ea]) = edge {
+    let mut edge_bound = zero;
+    if EXACT {
         let m = ax.abs().max(ay.abs()).max(bx.abs()).max(by.abs()).max(cx.abs()).max(cy.abs());
         let zm = a[2].abs().max(b[2].abs()).max(c[2].abs());
-        let edge_bound = m * (er * (m + zm) + ea);
+        edge_bound = m * (er * (m + zm) + ea);
         doubt.lanes |= active.and_not(u.abs().min(v.abs()).min(w.abs()).gt(edge_bound)).bits();
-        bound = Some((edge_bound, ea));
     }
     let neg = u.lt(zero) | v.lt(zero) | w.lt(zero);
     let pos = u.gt(zero) | v.gt(zero) | w.gt(zero);
@@ -839,11 +840,11 @@ pub(crate) fn woop_sheared<S: Simd>(
     let inv_det = s.splat(1.0) / det;
     let t = t_scaled * inv_det;
     let solid = inside.and_not(det.eq(zero));
-    if let Some((bound, ea)) = bound {
+    if EXACT {
         // `EdgeError::near_interval` per lane.
         let depth = az.abs().max(bz.abs()).max(cz.abs());
         let spread = az.max(bz).max(cz) - az.min(bz).min(cz);
-        let err = s.splat(T_DOUBT) * depth + s.splat(3.0) * bound / det.abs() * spread + ea * sz.abs();
+        let err = s.splat(T_DOUBT) * depth + s.splat(3.0) * edge_bound / det.abs() * spread + ea * sz.abs();
         let near_tmin = (t - tmin).abs().gt(err);
         let near_tmax = (t - tmax).abs().gt(s.splat(2.0) * err);
         doubt.lanes |= (solid.and_not(near_tmin) | solid.and_not(near_tmax)).bits();
@@ -889,26 +890,62 @@ pub fn leaf_closest<S: Simd>(
     count: usize,
     h: &mut Hits,
 ) -> u32 {
-    let b = g * S::LANES;
-    let ray = GroupRay::load(s, r, b);
-    let act = s.mask(active);
-    let changed = match r.gperm[g] {
-        MIXED => {
-            let pb = &r.perm_bits[g];
-            let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
-            leaf_closest_with(s, &p, r, &ray, b, act, accel, blas, inst, first, count, h)
-        }
-        id => {
-            let (kx, ky, kz) = PERMS[id as usize];
-            leaf_closest_with(s, &Uniform(kx, ky, kz), r, &ray, b, act, accel, blas, inst, first, count, h)
-        }
+    let changed = if r.exact {
+        leaf_closest_as::<S, true>(s, r, g, active, accel, blas, inst, first, count, h)
+    } else {
+        leaf_closest_as::<S, false>(s, r, g, active, accel, blas, inst, first, count, h)
     };
     h.count_tris(g, S::LANES, active, count as u32);
     changed
 }
 
+/// [`leaf_closest`] compiled with (`EXACT`) or without exact mode's checks.
 #[inline(always)]
-fn leaf_closest_with<S: Simd, P: Pick<S>>(
+#[allow(clippy::too_many_arguments)]
+fn leaf_closest_as<S: Simd, const EXACT: bool>(
+    s: S,
+    r: &Soa,
+    g: usize,
+    active: u32,
+    accel: &Accel,
+    blas: &Blas,
+    inst: u32,
+    first: usize,
+    count: usize,
+    h: &mut Hits,
+) -> u32 {
+    let b = g * S::LANES;
+    let ray = GroupRay::load::<S, EXACT>(s, r, b);
+    let act = s.mask(active);
+    match r.gperm[g] {
+        MIXED => {
+            let pb = &r.perm_bits[g];
+            let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
+            leaf_closest_with::<S, _, EXACT>(s, &p, r, &ray, b, act, accel, blas, inst, first, count, h)
+        }
+        id => {
+            let (kx, ky, kz) = PERMS[id as usize];
+            leaf_closest_with::<S, _, EXACT>(
+                s,
+                &Uniform(kx, ky, kz),
+                r,
+                &ray,
+                b,
+                act,
+                accel,
+                blas,
+                inst,
+                first,
+                count,
+                h,
+            )
+        }
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn leaf_closest_with<S: Simd, P: Pick<S>, const EXACT: bool>(
     s: S,
     p: &P,
     r: &Soa,
@@ -928,11 +965,11 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
     let mut changed = 0u32;
     let alpha = !blas.alpha_index.is_empty();
     // Exact mode: lanes flagged already are not settled (nor counted) again.
-    let mut uncertain = if r.exact { flagged(h, b, S::LANES) } else { 0 };
+    let mut uncertain = if EXACT { flagged(h, b, S::LANES) } else { 0 };
     for i in first..first + count {
         let mut doubt = Doubt::new(s);
-        let cand = woop(s, p, ray, &blas.triangles[i], t, act, &mut doubt);
-        if doubt.lanes & !uncertain != 0 {
+        let cand = woop::<S, P, EXACT>(s, p, ray, &blas.triangles[i], t, act, &mut doubt);
+        if EXACT && doubt.lanes & !uncertain != 0 {
             let (hit, ct) = cand.map_or((0, [0.0; 16]), |c| (c.0.bits(), c.1.to_array()));
             let tri = LeafTri { tri: &blas.triangles[i], instance: inst, primitive: blas.primitive_ids[i] };
             let closest = Some((accel, &*h));
@@ -958,7 +995,7 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
             let (ua, va) = (uu.to_array(), vv.to_array());
             for_bits(win, |k| {
                 let mut doubt = uncertain & (1 << k) != 0;
-                if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], r.exact.then_some(&mut doubt)) {
+                if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], EXACT.then_some(&mut doubt)) {
                     win &= !(1 << k);
                 }
                 uncertain |= (doubt as u32) << k;
@@ -977,7 +1014,9 @@ fn leaf_closest_with<S: Simd, P: Pick<S>>(
         });
         changed |= win;
     }
-    for_bits(uncertain, |k| h.uncertain[b + k] = true);
+    if EXACT {
+        for_bits(uncertain, |k| h.uncertain[b + k] = true);
+    }
     if changed != 0 {
         t.store(&mut h.t[b..]);
         u.store(&mut h.u[b..]);
@@ -1003,30 +1042,56 @@ pub fn leaf_any<S: Simd>(
     count: usize,
     h: &mut Hits,
 ) -> u32 {
+    let found = if r.exact {
+        leaf_any_as::<S, true>(s, r, g, active, accel, blas, first, count, h)
+    } else {
+        leaf_any_as::<S, false>(s, r, g, active, accel, blas, first, count, h)
+    };
+    h.count_tris(g, S::LANES, active, count as u32);
+    for_bits(found, |k| h.occluded[g * S::LANES + k] = true);
+    found
+}
+
+/// [`leaf_any`] compiled with (`EXACT`) or without exact mode's checks.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn leaf_any_as<S: Simd, const EXACT: bool>(
+    s: S,
+    r: &Soa,
+    g: usize,
+    active: u32,
+    accel: &Accel,
+    blas: &Blas,
+    first: usize,
+    count: usize,
+    h: &mut Hits,
+) -> u32 {
     let b = g * S::LANES;
-    let ray = GroupRay::load(s, r, b);
+    let ray = GroupRay::load::<S, EXACT>(s, r, b);
     let tmax = s.load(&r.tmax[b..]);
     // Exact mode: lanes flagged already are not settled (nor counted) again.
-    let mut uncertain = if r.exact { flagged(h, b, S::LANES) } else { 0 };
+    let mut uncertain = if EXACT { flagged(h, b, S::LANES) } else { 0 };
     let found = match r.gperm[g] {
         MIXED => {
             let pb = &r.perm_bits[g];
             let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
-            leaf_any_with(s, &p, r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
+            leaf_any_with::<S, _, EXACT>(s, &p, r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
         }
         id => {
             let (kx, ky, kz) = PERMS[id as usize];
-            leaf_any_with(s, &Uniform(kx, ky, kz), r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
+            let p = Uniform(kx, ky, kz);
+            leaf_any_with::<S, _, EXACT>(s, &p, r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
         }
     };
-    h.count_tris(g, S::LANES, active, count as u32);
-    for_bits(found, |k| h.occluded[b + k] = true);
-    for_bits(uncertain, |k| h.uncertain[b + k] = true);
+    if EXACT {
+        for_bits(uncertain, |k| h.uncertain[b + k] = true);
+    }
     found
 }
 
 #[inline(always)]
-fn leaf_any_with<S: Simd, P: Pick<S>>(
+#[allow(clippy::too_many_arguments)]
+fn leaf_any_with<S: Simd, P: Pick<S>, const EXACT: bool>(
     s: S,
     p: &P,
     r: &Soa,
@@ -1044,8 +1109,8 @@ fn leaf_any_with<S: Simd, P: Pick<S>>(
     let alpha = !blas.alpha_index.is_empty();
     for i in first..first + count {
         let mut doubt = Doubt::new(s);
-        let cand = woop(s, p, ray, &blas.triangles[i], tmax, s.mask(active), &mut doubt);
-        if doubt.lanes & !*uncertain != 0 {
+        let cand = woop::<S, P, EXACT>(s, p, ray, &blas.triangles[i], tmax, s.mask(active), &mut doubt);
+        if EXACT && doubt.lanes & !*uncertain != 0 {
             let (hit, ct) = cand.map_or((0, [0.0; 16]), |c| (c.0.bits(), c.1.to_array()));
             // Any-hit: no closest hit to order against (the key is unused).
             let tri = LeafTri { tri: &blas.triangles[i], instance: u32::MAX, primitive: blas.primitive_ids[i] };
@@ -1060,7 +1125,7 @@ fn leaf_any_with<S: Simd, P: Pick<S>>(
             let (ua, va) = (uu.to_array(), vv.to_array());
             for_bits(hit, |k| {
                 let mut doubt = *uncertain & (1 << k) != 0;
-                if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], r.exact.then_some(&mut doubt)) {
+                if !alpha_passes_doubting(accel, blas, i, ua[k], va[k], EXACT.then_some(&mut doubt)) {
                     hit &= !(1 << k);
                 }
                 *uncertain |= (doubt as u32) << k;

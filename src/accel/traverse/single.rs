@@ -23,7 +23,7 @@ fn level(asked: Level) -> Level {
 pub fn closest(accel: &Accel, ray: &Ray) -> (Hit, RayCost) {
     let mut out = [(Hit::MISS, RayCost::default())];
     let rays = std::slice::from_ref(ray);
-    dispatch(level(Level::best()), Closest { accel, rays, exact: false, out: Out::Both(&mut out) });
+    dispatch(level(Level::best()), Closest::<false> { accel, rays, out: Out::Both(&mut out) });
     out[0]
 }
 
@@ -31,12 +31,14 @@ pub fn closest(accel: &Accel, ray: &Ray) -> (Hit, RayCost) {
 pub fn occluded(accel: &Accel, ray: &Ray) -> (bool, RayCost) {
     let mut out = [(false, RayCost::default())];
     let rays = std::slice::from_ref(ray);
-    dispatch(level(Level::best()), Occluded { accel, rays, exact: false, out: Out::Both(&mut out) });
+    dispatch(level(Level::best()), Occluded::<false> { accel, rays, out: Out::Both(&mut out) });
     out[0]
 }
 
 /// Closest hits of a batch, with SIMD `level` (or the nearest it can run);
-/// `exact`: report doubtful rays in `costs` (`RayCost::uncertain`).
+/// `exact`: report doubtful rays in `costs` (`RayCost::uncertain`). Exact
+/// mode is a separate compilation of the kernel (`EXACT`), so that the f32
+/// path carries none of its checks.
 pub fn closest_batch(
     accel: &Accel,
     level: Level,
@@ -49,7 +51,12 @@ pub fn closest_batch(
         Some(costs) => Out::Split(hits, costs),
         None => Out::Only(hits),
     };
-    dispatch(self::level(level), Closest { accel, rays, exact, out });
+    let level = self::level(level);
+    if exact {
+        dispatch(level, Closest::<true> { accel, rays, out });
+    } else {
+        dispatch(level, Closest::<false> { accel, rays, out });
+    }
 }
 
 /// Occlusion of a batch, with SIMD `level` (or the nearest it can run);
@@ -66,7 +73,12 @@ pub fn occluded_batch(
         Some(costs) => Out::Split(occluded, costs),
         None => Out::Only(occluded),
     };
-    dispatch(self::level(level), Occluded { accel, rays, exact, out });
+    let level = self::level(level);
+    if exact {
+        dispatch(level, Occluded::<true> { accel, rays, out });
+    } else {
+        dispatch(level, Occluded::<false> { accel, rays, out });
+    }
 }
 
 /// Where a batch's results go.
@@ -87,54 +99,54 @@ impl<T> Out<'_, T> {
     }
 }
 
-struct Closest<'a> {
+/// Closest hits of a batch; `EXACT`: with exact mode's checks.
+struct Closest<'a, const EXACT: bool> {
     accel: &'a Accel,
     rays: &'a [Ray],
-    exact: bool,
     out: Out<'a, Hit>,
 }
 
-impl Kernel for Closest<'_> {
+impl<const EXACT: bool> Kernel for Closest<'_, EXACT> {
     type Output = ();
     #[inline(always)]
     fn run<S: Simd>(mut self, s: S) {
         for (i, ray) in self.rays.iter().enumerate() {
             let mut cost = RayCost::default();
-            let hit = closest_one(s, self.accel, ray, self.exact, &mut cost);
+            let hit = closest_one::<S, EXACT>(s, self.accel, ray, &mut cost);
             self.out.set(i, hit, cost);
         }
     }
 }
 
-struct Occluded<'a> {
+/// Occlusion of a batch; `EXACT` as for [`Closest`].
+struct Occluded<'a, const EXACT: bool> {
     accel: &'a Accel,
     rays: &'a [Ray],
-    exact: bool,
     out: Out<'a, bool>,
 }
 
-impl Kernel for Occluded<'_> {
+impl<const EXACT: bool> Kernel for Occluded<'_, EXACT> {
     type Output = ();
     #[inline(always)]
     fn run<S: Simd>(mut self, s: S) {
         for (i, ray) in self.rays.iter().enumerate() {
             let mut cost = RayCost::default();
-            let found = occluded_one(s, self.accel, ray, self.exact, &mut cost);
+            let found = occluded_one::<S, EXACT>(s, self.accel, ray, &mut cost);
             self.out.set(i, found, cost);
         }
     }
 }
 
 #[inline(always)]
-fn closest_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, exact: bool, cost: &mut RayCost) -> Hit {
+fn closest_one<S: Simd, const EXACT: bool>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> Hit {
     if !ray.is_valid() {
         return Hit::MISS;
     }
-    let mut tlas = Instances {
+    let mut tlas = Instances::<S, EXACT> {
         s,
         accel,
         ray,
-        pre: world_pre(ray, exact),
+        pre: world_pre(ray, EXACT),
         slack: 0.0,
         hit: Hit { t: ray.tmax, ..Hit::MISS },
         any: false,
@@ -149,12 +161,12 @@ fn closest_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, exact: bool, cost: &mut 
 }
 
 #[inline(always)]
-fn occluded_one<S: Simd>(s: S, accel: &Accel, ray: &Ray, exact: bool, cost: &mut RayCost) -> bool {
+fn occluded_one<S: Simd, const EXACT: bool>(s: S, accel: &Accel, ray: &Ray, cost: &mut RayCost) -> bool {
     if !ray.is_valid() {
         return false;
     }
-    let pre = world_pre(ray, exact);
-    let mut tlas = Instances { s, accel, ray, pre, slack: 0.0, hit: Hit::MISS, any: true, found: false };
+    let pre = world_pre(ray, EXACT);
+    let mut tlas = Instances::<S, EXACT> { s, accel, ray, pre, slack: 0.0, hit: Hit::MISS, any: true, found: false };
     tlas.run(cost);
     tlas.found
 }
@@ -167,13 +179,12 @@ fn world_pre(ray: &Ray, exact: bool) -> RayPre {
 
 /// The TLAS level of one ray: its leaves are instances, each traced in its
 /// BLAS. `slack` is the ray's cull allowance (`Accel::cull_allowance`),
-/// used at both levels.
-struct Instances<'a, S: Simd> {
+/// used at both levels. `EXACT`: exact mode (`pre.edge` is set).
+struct Instances<'a, S: Simd, const EXACT: bool> {
     s: S,
     accel: &'a Accel,
     ray: &'a Ray,
-    /// The world-space ray's constants (an identity instance reuses them;
-    /// exact mode when `pre.edge` is set).
+    /// The world-space ray's constants (an identity instance reuses them).
     pre: RayPre,
     slack: f32,
     /// Closest hit so far (closest queries).
@@ -183,7 +194,7 @@ struct Instances<'a, S: Simd> {
     found: bool,
 }
 
-impl<S: Simd> Instances<'_, S> {
+impl<S: Simd, const EXACT: bool> Instances<'_, S, EXACT> {
     #[inline(always)]
     fn run(&mut self, cost: &mut RayCost) {
         // TLAS boxes are world space, instances are hit in object space
@@ -223,12 +234,12 @@ impl<S: Simd> Instances<'_, S> {
         let pre = if a.identity {
             self.pre
         } else {
-            let edge = self.pre.edge.map(|_| EdgeError::object(a, self.ray.origin));
+            let edge = EXACT.then(|| EdgeError::object(a, self.ray.origin));
             RayPre { edge, ..RayPre::new(&a.to_object(self.ray)) }
         };
         let Some((root, _)) = self.accel.blases[a.blas as usize].wide.root else { return false };
         let (s, accel, ray) = (self.s, self.accel, self.ray);
-        self.found = blas_below(s, accel, inst, ray, &pre, self.slack, root, &mut self.hit, self.any, cost);
+        self.found = walk_blas::<S, EXACT>(s, accel, inst, ray, &pre, self.slack, root, &mut self.hit, self.any, cost);
         self.found
     }
 }
@@ -236,7 +247,8 @@ impl<S: Simd> Instances<'_, S> {
 /// Walks the BLAS of instance `inst` below `start` with the object-space
 /// ray `pre` (of world ray `world`) and cull slack `slack`, updating `hit`
 /// (closest) or returning true at the first hit (`any`). Packet lanes
-/// finishing alone call it too (Embree's hybrid traversal).
+/// finishing alone call it too (Embree's hybrid traversal); exact mode
+/// when `pre.edge` is set.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn blas_below<S: Simd>(
@@ -251,16 +263,38 @@ pub(super) fn blas_below<S: Simd>(
     any: bool,
     cost: &mut RayCost,
 ) -> bool {
+    if pre.edge.is_some() {
+        walk_blas::<S, true>(s, accel, inst, world, pre, slack, start, hit, any, cost)
+    } else {
+        walk_blas::<S, false>(s, accel, inst, world, pre, slack, start, hit, any, cost)
+    }
+}
+
+/// [`blas_below`] compiled with (`EXACT`) or without exact mode's checks.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn walk_blas<S: Simd, const EXACT: bool>(
+    s: S,
+    accel: &Accel,
+    inst: u32,
+    world: &Ray,
+    pre: &RayPre,
+    slack: f32,
+    start: ChildRef,
+    hit: &mut Hit,
+    any: bool,
+    cost: &mut RayCost,
+) -> bool {
     let a = &accel.instances[inst as usize];
     let blas = &accel.blases[a.blas as usize];
     let boxes = BoxRay::new(s, pre, pre.tmin - slack, 0.0);
-    let mut tris = Triangles {
+    let mut tris = Triangles::<S, EXACT> {
         s,
         accel,
         blas,
         tri: TriRay::new(s, pre),
         world,
-        space: pre.edge.is_some().then(|| Space::of(a)),
+        space: EXACT.then(|| Space::of(a)),
         tmax: pre.tmax,
         slack,
         inst,
@@ -280,7 +314,7 @@ pub(super) fn blas_below<S: Simd>(
 /// traversal), with the constants the packet already holds for it: `pre`
 /// (`RayPre::new(ray)`) and `(grow, slack)` (`Accel::cull_allowance(ray)`).
 /// `hit` is the lane's closest hit so far, updated; true when an any-hit
-/// query (`any`) found a hit.
+/// query (`any`) found a hit. Exact mode when `pre.edge` is set.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn finish_tlas<S: Simd>(
@@ -294,13 +328,20 @@ pub(super) fn finish_tlas<S: Simd>(
     any: bool,
     cost: &mut RayCost,
 ) -> bool {
-    let mut tlas = Instances { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false };
-    tlas.walk_below(start, grow, cost);
-    *hit = tlas.hit;
-    tlas.found
+    if pre.edge.is_some() {
+        let mut tlas = Instances::<S, true> { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false };
+        tlas.walk_below(start, grow, cost);
+        *hit = tlas.hit;
+        tlas.found
+    } else {
+        let mut tlas = Instances::<S, false> { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false };
+        tlas.walk_below(start, grow, cost);
+        *hit = tlas.hit;
+        tlas.found
+    }
 }
 
-impl<S: Simd> Visit for Instances<'_, S> {
+impl<S: Simd, const EXACT: bool> Visit for Instances<'_, S, EXACT> {
     const ORDERED: bool = true;
 
     #[inline(always)]
@@ -323,8 +364,8 @@ impl<S: Simd> Visit for Instances<'_, S> {
 }
 
 /// The BLAS level: leaves are triangles of one instance's mesh, tested
-/// `S::LANES` at a time (`tri8`).
-struct Triangles<'a, S: Simd> {
+/// `S::LANES` at a time (`tri8`); `EXACT`: with exact mode's checks.
+struct Triangles<'a, S: Simd, const EXACT: bool> {
     s: S,
     accel: &'a Accel,
     blas: &'a Blas,
@@ -332,7 +373,7 @@ struct Triangles<'a, S: Simd> {
     /// The world-space ray.
     world: &'a Ray,
     /// Exact mode: where it settles doubtful tests in f64 on the spot (the
-    /// alpha test reports doubt too).
+    /// alpha test reports doubt too). Some exactly when `EXACT`.
     space: Option<Space>,
     tmax: f32,
     slack: f32,
@@ -342,7 +383,7 @@ struct Triangles<'a, S: Simd> {
     found: bool,
 }
 
-impl<S: Simd> Visit for Triangles<'_, S> {
+impl<S: Simd, const EXACT: bool> Visit for Triangles<'_, S, EXACT> {
     const ORDERED: bool = true;
 
     #[inline(always)]
@@ -364,9 +405,8 @@ impl<S: Simd> Visit for Triangles<'_, S> {
             let active = s.mask((1u32 << lanes) - 1);
             let tmax = if self.any { self.tmax } else { self.hit.t };
             let mut doubt = Doubt::new(s);
-            let hits = intersect_lanes(s, &self.tri, &blas.soa, g, tmax, active, &mut doubt);
-            let exact = self.space.is_some();
-            if exact && !cost.uncertain {
+            let hits = intersect_lanes::<S, EXACT>(s, &self.tri, &blas.soa, g, tmax, active, &mut doubt);
+            if EXACT && !cost.uncertain {
                 let (hit, t) = hits.map_or((0, [0.0; 16]), |h| (h.0.bits(), h.1.to_array()));
                 if !self.any && hit.count_ones() > 1 {
                     doubt.lanes |= close_lanes(hit, &t, &doubt.t_err.to_array());
@@ -383,13 +423,13 @@ impl<S: Simd> Visit for Triangles<'_, S> {
                     let k = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
                     let i = g + k;
-                    if exact && doubt.lanes & (1 << k) != 0 && !cost.uncertain {
+                    if EXACT && doubt.lanes & (1 << k) != 0 && !cost.uncertain {
                         // Against the closest hit as the lanes before it left it.
                         let now = if self.any { self.tmax } else { self.hit.t };
                         let hit = if t[k] <= now { 1 << k } else { 0 };
                         cost.uncertain = self.unsettled(g, now, hit, &t, 1 << k);
                     }
-                    let doubt = exact.then_some(&mut cost.uncertain);
+                    let doubt = EXACT.then_some(&mut cost.uncertain);
                     if self.any {
                         if alpha_passes_doubting(self.accel, blas, i, u[k], v[k], doubt) {
                             self.found = true;
@@ -411,7 +451,7 @@ impl<S: Simd> Visit for Triangles<'_, S> {
     }
 }
 
-impl<S: Simd> Triangles<'_, S> {
+impl<S: Simd, const EXACT: bool> Triangles<'_, S, EXACT> {
     /// Exact mode: whether the f64 test leaves any doubtful lane of leaf
     /// group `g` unsettled (`crate::exact::settles`; lanes `hit` hit at `t`
     /// in [tmin, tmax]).

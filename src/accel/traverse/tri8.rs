@@ -22,8 +22,8 @@ pub struct TriRay<S: Simd> {
     sy: S::F,
     sz: S::F,
     tmin: S::F,
-    /// Exact mode: the ray's `EdgeError` (rel, abs), splatted.
-    edge: Option<[S::F; 2]>,
+    /// Exact mode: the ray's `EdgeError` (rel, abs), splatted (zero without).
+    edge: [S::F; 2],
     /// Rows of `TriangleSoa::coords` per vertex, in kx, ky, kz order.
     rows: [[usize; 3]; 3],
 }
@@ -44,7 +44,7 @@ impl<S: Simd> TriRay<S> {
             sy: s.splat(pre.sy),
             sz: s.splat(pre.sz),
             tmin: s.splat(pre.tmin),
-            edge: pre.edge.map(|e| [s.splat(e.rel), s.splat(e.abs)]),
+            edge: pre.edge.map_or([s.splat(0.0); 2], |e| [s.splat(e.rel), s.splat(e.abs)]),
             rows,
         }
     }
@@ -52,10 +52,10 @@ impl<S: Simd> TriRay<S> {
 
 /// Tests triangles `first..first + S::LANES` (lanes set in `active`) with
 /// `tmax`; returns the hit lanes with their t, u and v (None: no hit).
-/// Exact mode (`RayPre::edge`): sets `doubt.lanes` where rounding could
-/// have decided a lane's answer against `tmin` or `tmax`.
+/// `EXACT` (exact mode, `RayPre::edge` set): sets `doubt.lanes` where
+/// rounding could have decided a lane's answer against `tmin` or `tmax`.
 #[inline(always)]
-pub fn intersect_lanes<S: Simd>(
+pub fn intersect_lanes<S: Simd, const EXACT: bool>(
     s: S,
     r: &TriRay<S>,
     soa: &TriangleSoa,
@@ -71,7 +71,7 @@ pub fn intersect_lanes<S: Simd>(
             rel[vertex][j] = s.load(&c[r.rows[vertex][j]][first..]) - r.o[j];
         }
     }
-    woop_sheared(s, rel, [r.sx, r.sy, r.sz], r.tmin, s.splat(tmax), active, r.edge, doubt)
+    woop_sheared::<S, EXACT>(s, rel, [r.sx, r.sy, r.sz], r.tmin, s.splat(tmax), active, r.edge, doubt)
 }
 
 /// Exact mode: the lanes of `bits` (hits of one leaf group) whose t is
