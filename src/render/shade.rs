@@ -169,6 +169,7 @@ pub fn f0(s: &Surface, ior: f32) -> Vec3 {
 
 /// Where a light is seen from `p`: unit direction towards it, distance
 /// (inf for directional), and the radiance arriving (before visibility).
+#[inline]
 pub fn light_sample(light: &Light, p: Vec3) -> Option<(Vec3, f32, Vec3)> {
     match light.kind {
         LightKind::Directional => Some((-light.direction, f32::INFINITY, light.intensity)),
@@ -295,6 +296,7 @@ pub fn offset_origin(p: Vec3, n: Vec3) -> Vec3 {
 /// scales: tests/stress.rs `spawned_rays_never_hit_their_own_triangle`) nor
 /// lifts shadow rays over small nearby occluders (scenes of scale 1e-4:
 /// `shadows_have_no_acne_and_do_not_leak`).
+#[inline]
 pub fn spawn_origin(s: &Surface, n: Vec3) -> Vec3 {
     let d = n.abs().dot(s.position_error);
     let mut o = s.position + n * d;
@@ -309,6 +311,7 @@ pub fn spawn_origin(s: &Surface, n: Vec3) -> Vec3 {
 }
 
 /// The origin of a ray leaving `s` on the side of `n` by the chosen method.
+#[inline]
 pub fn spawn_origin_by(s: &Surface, n: Vec3, method: SpawnOffset) -> Vec3 {
     match method {
         SpawnOffset::ErrorBound => spawn_origin(s, n),

@@ -448,12 +448,15 @@ impl Ctx<'_> {
         if path.depth >= self.plan.max_depth {
             return;
         }
-        let cos = view.dot(surf.shading_normal);
-        let fresnel = shade::schlick(f0, cos);
         let mirror = self.plan.reflection_rays
             && material.is_some_and(|m| is_possible_mirror(m, self.settings))
             && surf.metallic >= self.settings.mirror_metallic_min
             && surf.roughness <= self.settings.mirror_roughness_max;
+        // A hit that neither mirrors nor refracts spawns nothing (most hits).
+        if !mirror && !refracts {
+            return;
+        }
+        let fresnel = shade::schlick(f0, view.dot(surf.shading_normal));
         let mut reflect_weight = if mirror || (refracts && self.plan.reflection_rays) { fresnel } else { Vec3::ZERO };
         if refracts {
             // Entering the front face goes from air (1) into the material.

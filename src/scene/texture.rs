@@ -2,7 +2,8 @@
 //! filtered sampling (nearest, bilinear, trilinear by level of detail).
 //!
 //! Texels stay in their 8-bit encoding (4 bytes a texel, cache-friendly);
-//! sRGB bytes are decoded by a 256-entry table, never by `powf` per sample.
+//! bytes are decoded by 256-entry tables (sRGB, and unorm `b / 255`), never
+//! by `powf` or a division per sample.
 //! Mip levels are box-filtered in linear space and stored in the same
 //! encoding as the base image. Level 0 is the decoded image itself, which the
 //! any-hit alpha test reads (`sample_alpha`), so traversal never depends on
@@ -125,6 +126,28 @@ static SRGB_LUT: LazyLock<[f32; 256]> = LazyLock::new(|| {
     lut
 });
 
+/// Byte `b` to `b as f32 / 255.0` (the same bits), by table: a load where
+/// the decode of every texel channel would otherwise divide.
+static UNORM_LUT: [f32; 256] = {
+    let mut lut = [0.0; 256];
+    let mut i = 0;
+    while i < 256 {
+        lut[i] = i as f32 / 255.0;
+        i += 1;
+    }
+    lut
+};
+
+/// The table a texture's RGB bytes decode through: sRGB (colors) or unorm (data).
+#[inline]
+fn rgb_table(srgb: bool) -> &'static [f32; 256] {
+    if srgb {
+        &SRGB_LUT
+    } else {
+        &UNORM_LUT
+    }
+}
+
 /// Linear [0, 1] in 2^16 steps to the sRGB byte whose decoded value is
 /// nearest (the steps are finer than any byte's interval, so at most values
 /// within 2^-17 of a decision point round the other way); for mip levels.
@@ -163,18 +186,16 @@ impl Image {
     }
 }
 
-/// A texel to linear float: RGB through `lut` (the sRGB table) if given.
-/// Divides (not multiplies by 1/255) so that every level and filter decodes alike.
+/// A texel to linear float: RGB through `rgb` ([`rgb_table`]), alpha as
+/// unorm. The tables hold `b / 255` divided, not multiplied by 1/255, so
+/// that every level and filter decodes alike.
 #[inline(always)]
-fn decode_with(t: [u8; 4], lut: Option<&[f32; 256]>) -> Vec4 {
-    match lut {
-        Some(l) => Vec4::new(l[t[0] as usize], l[t[1] as usize], l[t[2] as usize], t[3] as f32 / 255.0),
-        None => Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, t[3] as f32) / 255.0,
-    }
+fn decode_with(t: [u8; 4], rgb: &[f32; 256]) -> Vec4 {
+    Vec4::new(rgb[t[0] as usize], rgb[t[1] as usize], rgb[t[2] as usize], UNORM_LUT[t[3] as usize])
 }
 
 fn decode(t: [u8; 4], srgb: bool) -> Vec4 {
-    decode_with(t, srgb.then_some(&*SRGB_LUT))
+    decode_with(t, rgb_table(srgb))
 }
 
 /// floor(x) as an integer, for |x| <= 1e9 (no libm call on baseline x86-64).
@@ -230,14 +251,14 @@ impl Taps {
 
     /// The filtered, decoded value of `img` (of the size the taps were made for).
     #[inline(always)]
-    fn read(&self, img: &Image, lut: Option<&[f32; 256]>) -> Vec4 {
-        let a = decode_with(img.texel_at(self.bytes[0]), lut);
+    fn read(&self, img: &Image, rgb: &[f32; 256]) -> Vec4 {
+        let a = decode_with(img.texel_at(self.bytes[0]), rgb);
         if !self.bilinear {
             return a;
         }
-        let b = decode_with(img.texel_at(self.bytes[1]), lut);
-        let c = decode_with(img.texel_at(self.bytes[2]), lut);
-        let d = decode_with(img.texel_at(self.bytes[3]), lut);
+        let b = decode_with(img.texel_at(self.bytes[1]), rgb);
+        let c = decode_with(img.texel_at(self.bytes[2]), rgb);
+        let d = decode_with(img.texel_at(self.bytes[3]), rgb);
         a.lerp(b, self.fx).lerp(c.lerp(d, self.fx), self.fy)
     }
 }
@@ -279,7 +300,7 @@ impl Texture {
     /// space. Non-finite uv reads texel (0,0).
     pub fn sample(&self, uv: Vec2, srgb: bool) -> Vec4 {
         let img = &*self.image;
-        Taps::new(img.width, img.height, &self.sampler, uv, !self.sampler.nearest).read(img, srgb.then_some(&*SRGB_LUT))
+        Taps::new(img.width, img.height, &self.sampler, uv, !self.sampler.nearest).read(img, rgb_table(srgb))
     }
 
     /// Alpha only, bilinear on the base level, for the any-hit alpha test.
@@ -336,27 +357,42 @@ impl Texture {
 pub fn sample_lod_all<const N: usize>(textures: [(&Texture, bool); N], uv: Vec2, lod: f32) -> [Vec4; N] {
     let first = textures[0].0;
     debug_assert!(textures.iter().all(|(t, _)| t.same_layout(first)));
-    let srgb = if textures.iter().any(|&(_, s)| s) { Some(&*SRGB_LUT) } else { None };
-    let lut = |s: bool| if s { srgb } else { None };
+    let mut tables = [&UNORM_LUT; N];
+    for (table, &(_, srgb)) in tables.iter_mut().zip(&textures) {
+        *table = rgb_table(srgb);
+    }
     let pick = first.pick(lod);
-    // Loops, not `array::map`, which the compiler leaves as a call.
-    let read = |k: usize, out: &mut [Vec4; N], blend: Option<f32>| {
-        let img = first.level(k);
-        let taps = Taps::new(img.width, img.height, &first.sampler, uv, pick.bilinear);
-        for (o, &(t, s)) in out.iter_mut().zip(&textures) {
-            let c = taps.read(t.level(k), lut(s));
-            *o = match blend {
-                Some(f) => o.lerp(c, f),
-                None => c,
-            };
-        }
-    };
     let mut out = [Vec4::ZERO; N];
-    read(pick.k, &mut out, None);
+    read_level(&textures, &tables, pick.k, uv, pick.bilinear, &mut out, None);
     if pick.f != 0.0 {
-        read(pick.k + 1, &mut out, Some(pick.f));
+        read_level(&textures, &tables, pick.k + 1, uv, pick.bilinear, &mut out, Some(pick.f));
     }
     out
+}
+
+/// One level of [`sample_lod_all`] into `out`, or blended into it by `blend`.
+/// A function with loops, not a closure or `array::map`, which the compiler
+/// leaves as calls.
+#[inline(always)]
+fn read_level<const N: usize>(
+    textures: &[(&Texture, bool); N],
+    tables: &[&[f32; 256]; N],
+    k: usize,
+    uv: Vec2,
+    bilinear: bool,
+    out: &mut [Vec4; N],
+    blend: Option<f32>,
+) {
+    let first = textures[0].0;
+    let img = first.level(k);
+    let taps = Taps::new(img.width, img.height, &first.sampler, uv, bilinear);
+    for ((o, &(t, _)), table) in out.iter_mut().zip(textures).zip(tables) {
+        let c = taps.read(t.level(k), table);
+        *o = match blend {
+            Some(f) => o.lerp(c, f),
+            None => c,
+        };
+    }
 }
 
 /// Builds the mip chain of every texture (in parallel; an image shared by
@@ -517,6 +553,9 @@ mod tests {
         assert!((srgb_to_linear(188) - 0.5).abs() < 0.01);
         for b in 0..=255u8 {
             assert_eq!(linear_to_srgb_byte(srgb_to_linear(b)), b);
+            // The unorm table is the division at run time, bit for bit.
+            let runtime_division = std::hint::black_box(b) as f32 / std::hint::black_box(255.0f32);
+            assert_eq!(UNORM_LUT[b as usize].to_bits(), runtime_division.to_bits(), "{b}");
         }
     }
 
