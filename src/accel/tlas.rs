@@ -34,6 +34,10 @@ pub struct AccelInstance {
     /// `|M|inf * |M^-1|inf` (1 for the identity): bounds how much deeper an
     /// object-space vertex can be, in t, than its world-space distance.
     pub depth_scale: f32,
+    /// `|M^-1|inf` and the largest magnitude of M^-1's translation: what
+    /// an object-space ray origin's error scales with (`EdgeError::object`).
+    pub inverse_norm: f32,
+    pub inverse_shift: f32,
 }
 
 impl AccelInstance {
@@ -47,9 +51,20 @@ impl AccelInstance {
             transform_error(&object_to_world, &world_to_object, &object_bounds, &exact)
         };
         let norm = |m: &glam::Mat3A| (0..3).map(|i| m.row(i).abs().element_sum()).fold(0.0, f32::max);
-        let depth_scale =
-            if identity { 1.0 } else { norm(&object_to_world.matrix3) * norm(&world_to_object.matrix3) * 1.0001 };
-        AccelInstance { blas, object_to_world, world_to_object, identity, world_bounds, ray_margin, depth_scale }
+        let inverse_norm = norm(&world_to_object.matrix3);
+        let inverse_shift = Vec3::from(world_to_object.translation).abs().max_element();
+        let depth_scale = if identity { 1.0 } else { norm(&object_to_world.matrix3) * inverse_norm * 1.0001 };
+        AccelInstance {
+            blas,
+            object_to_world,
+            world_to_object,
+            identity,
+            world_bounds,
+            ray_margin,
+            depth_scale,
+            inverse_norm,
+            inverse_shift,
+        }
     }
 
     /// Whether the transform can be inverted (a usable instance).

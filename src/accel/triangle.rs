@@ -107,10 +107,8 @@ impl EdgeError {
         if inst.identity {
             return EdgeError::WORLD;
         }
-        let w = &inst.world_to_object;
-        let norm = (0..3).map(|i| w.matrix3.row(i).abs().element_sum()).fold(0.0, f32::max);
         let k = 2.0 * (inst.depth_scale + 3.0) * f32::EPSILON * 0.5;
-        let d_origin = k * (norm * origin.abs().max_element() + Vec3::from(w.translation).abs().max_element());
+        let d_origin = k * (inst.inverse_norm * origin.abs().max_element() + inst.inverse_shift);
         let e = EdgeError { rel: EdgeError::WORLD.rel + 8.0 * k, abs: 16.0 * d_origin };
         // An overflowing bound doubts everything rather than nothing.
         if e.abs.is_finite() {
