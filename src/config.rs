@@ -131,6 +131,7 @@ pub struct KeyBindings {
     pub frame_scene: Vec<Key>,
     pub next_camera: Vec<Key>,
     pub copy_camera: Vec<Key>,
+    pub quick_sweep: Vec<Key>,
     pub open_file: Vec<Key>,
     pub quit: Vec<Key>,
 }
@@ -158,6 +159,8 @@ pub enum Action {
     NextCamera,
     /// Copy the camera as `--eye/--target/--up/--fov` (clipboard and log).
     CopyCamera,
+    /// Start a quick `bench --error` sweep of the view (in the background).
+    QuickSweep,
     OpenFile,
     Quit,
 }
@@ -184,6 +187,7 @@ impl KeyBindings {
             (Action::FrameScene, &self.frame_scene),
             (Action::NextCamera, &self.next_camera),
             (Action::CopyCamera, &self.copy_camera),
+            (Action::QuickSweep, &self.quick_sweep),
             (Action::OpenFile, &self.open_file),
             (Action::Quit, &self.quit),
         ]

@@ -6,11 +6,12 @@
 //! 1. presents frames and exits after `--frames N`, writing a non-blank screenshot;
 //!    the embedded `swarm` plays its animation from `--time`, posing the world;
 //! 2. switches traversal modes and debug views on key presses (sent with xdotool);
-//! 3. rejects bad drops (an empty file, several files at once, a broken glTF)
+//! 3. runs the quick error sweep of the view (G) in the background to its report;
+//! 4. rejects bad drops (an empty file, several files at once, a broken glTF)
 //!    with a message and keeps running;
-//! 4. loads a scene dropped through the XDND protocol (tests/support/xdnd_drop.py,
+//! 5. loads a scene dropped through the XDND protocol (tests/support/xdnd_drop.py,
 //!    a python3-xlib drag source) and retitles the window;
-//! 5. quits on Escape, writing the screenshot.
+//! 6. quits on Escape, writing the screenshot.
 //!
 //! Needs: xvfb mesa-vulkan-drivers libvulkan1 xdotool python3-xlib (see .ci/run).
 //! Fails when Xvfb cannot be started, unless `RAYPACK_ALLOW_SKIP=1`.
@@ -301,7 +302,7 @@ fn viewer_end_to_end() {
     assert_not_blank(&shot);
     drop(v);
 
-    // 2.-5. An interactive session, ended with Escape.
+    // 2.-6. An interactive session, ended with Escape.
     let shot = dir.join("session.png");
     let mut v = Viewer::start(
         &display,
@@ -354,6 +355,18 @@ fn viewer_end_to_end() {
     // The camera as options (P): logged for `raypack render`.
     key(&display, &window, &["p"]);
     v.wait_for("camera: --eye ", Duration::from_secs(10));
+
+    // A quick error sweep of the view (G) runs in the background and
+    // writes its report (which the Error report window then shows).
+    key(&display, &window, &["g"]);
+    v.wait_for("quick sweep of the view: ", Duration::from_secs(10));
+    v.wait_for("quick sweep done: ", Duration::from_secs(240));
+    let done = v.log.lock().unwrap().iter().find(|l| l.contains("quick sweep done: ")).cloned().unwrap();
+    let report_dir = PathBuf::from(done.split(", written to ").nth(1).expect("the report's directory").trim());
+    for file in ["report.json", "pareto.png", "pareto.svg"] {
+        assert!(report_dir.join(file).is_file(), "no {file} in {}:\n{}", report_dir.display(), v.log_text());
+    }
+    let _ = std::fs::remove_dir_all(&report_dir);
 
     // Bad drops: each is refused with a message, and the viewer carries on.
     let empty = dir.join("empty.glb");

@@ -269,7 +269,8 @@ impl Overlay {
                 .constrain_to(room)
                 .vscroll(true)
                 .show(ui.ctx(), |ui| {
-                    super::report::sweep_control(ui, facts.sweep, &mut commands);
+                    let key = facts.keys.label(Action::QuickSweep);
+                    super::report::sweep_control(ui, facts.sweep, &key, &mut commands);
                     if let Some((r, source)) = &self.report {
                         ui.separator();
                         ui.weak(source);

@@ -12,7 +12,8 @@ use super::overlay::Command;
 use super::sweep::SweepStatus;
 
 /// The quick sweep's button, or its progress and a cancel button while it runs.
-pub fn sweep_control(ui: &mut Ui, running: Option<&SweepStatus>, commands: &mut Vec<Command>) {
+/// `key`: the label of the key that starts a sweep.
+pub fn sweep_control(ui: &mut Ui, running: Option<&SweepStatus>, key: &str, commands: &mut Vec<Command>) {
     match running {
         None => {
             let q = ErrorOptions::quick();
@@ -21,7 +22,7 @@ pub fn sweep_control(ui: &mut Ui, running: Option<&SweepStatus>, commands: &mut 
                  in the background (the report replaces the one shown)",
                 q.width, q.height, q.reference_samples, q.passes
             );
-            if ui.button("Quick sweep of this view").on_hover_text(hint).clicked() {
+            if ui.button(format!("Quick sweep of this view ({key})")).on_hover_text(hint).clicked() {
                 commands.push(Command::QuickSweep);
             }
         }

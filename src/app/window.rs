@@ -790,6 +790,7 @@ impl App {
                 }
                 Action::OpenFile => self.command(event_loop, Command::OpenFile),
                 Action::CopyCamera => self.command(event_loop, Command::CopyCamera),
+                Action::QuickSweep => self.command(event_loop, Command::QuickSweep),
                 Action::Quit => self.command(event_loop, Command::Quit),
                 _ => {}
             }
