@@ -280,6 +280,11 @@ fn check_stats_figures(out: &str, scene: &raypack::scene::Scene) {
     positive("BLAS build ms", number_after(blas, "build"));
     assert_eq!(trees, scene.meshes.len(), "{blas}");
     assert_eq!(nodes + trees, 2 * leaves, "binary trees: {blas}");
+    // A wide node has at most eight children and is one (but for a root),
+    // and stands for at least one interior binary node.
+    let wide = count(blas, "8-wide:");
+    assert!(7 * wide + trees >= leaves && wide <= nodes - leaves, "wide nodes: {blas}");
+    positive("BLAS collapse ms", number_after(blas, "collapse"));
 
     let settings = BuildSettings::default();
     let leaf = settings.max_leaf();

@@ -68,8 +68,7 @@ impl Blas {
         let built = match settings.builder {
             Builder::Binned => {
                 let bounds: Vec<Aabb> = tris.iter().map(|t| Aabb::from_points(t)).collect();
-                let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
-                build(&bounds, &centroids, settings)
+                build(&bounds, settings)
             }
             Builder::Sbvh => sbvh::build(&tris, settings).built,
         };
@@ -79,7 +78,9 @@ impl Blas {
         let soa = TriangleSoa::new(&triangles);
         let (alpha_index, alpha_tris) = alpha_data(mesh, materials, &primitive_ids);
         let (depth, leaves) = shape(&built.nodes);
+        let collapse_start = Instant::now();
         let wide = Bvh8::collapse(&built.nodes);
+        let collapse_time = collapse_start.elapsed();
         let sah = sah_cost(&built.nodes, settings.costs);
         let stats = BvhStats {
             nodes: built.nodes.len(),
@@ -91,6 +92,7 @@ impl Blas {
             sah_cost_at_build: sah,
             costs: settings.costs,
             build_time: start.elapsed(),
+            collapse_time,
         };
         Blas {
             nodes: built.nodes,

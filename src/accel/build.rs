@@ -10,10 +10,10 @@
 //! small enough. Large subtrees are built in parallel (rayon) and stitched
 //! together, so the result is the same node array on any thread count.
 
-use glam::Vec3;
+use glam::Vec3A;
 
 use super::bvh::{Node, SahCosts};
-use crate::geom::Aabb;
+use crate::geom::{Aabb, Aabb3A};
 
 /// Which builder makes the BLASes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -169,64 +169,76 @@ pub struct Built {
     pub order: Vec<u32>,
 }
 
-/// Builds a BVH over primitives given by their bounds and centroids.
-/// Primitives with empty bounds must be filtered out by the caller.
-pub fn build(bounds: &[Aabb], centroids: &[Vec3], settings: &BuildSettings) -> Built {
-    debug_assert_eq!(bounds.len(), centroids.len());
+/// Builds a BVH over primitives given by their bounds, binned by the
+/// bounds' centres. Primitives with empty bounds must be filtered out by
+/// the caller.
+pub fn build(bounds: &[Aabb], settings: &BuildSettings) -> Built {
     let mut order: Vec<u32> = (0..bounds.len() as u32).collect();
     if order.is_empty() {
         return Built { nodes: Vec::new(), order };
     }
-    let ctx = Ctx { bounds, centroids, settings };
-    let whole = ctx.node_bounds(&order);
-    let nodes = ctx.subtree(&mut order, 0, 1, whole);
+    let mut boxes: Vec<Aabb3A> = bounds.iter().map(Aabb3A::from).collect();
+    let whole = node_bounds(&boxes);
+    let nodes = Ctx { settings }.subtree(Prims { boxes: &mut boxes, ids: &mut order }, 0, 1, whole);
     Built { nodes, order }
 }
 
 struct Ctx<'a> {
-    bounds: &'a [Aabb],
-    centroids: &'a [Vec3],
     settings: &'a BuildSettings,
 }
 
-#[derive(Clone, Copy)]
-pub(super) struct Bin {
-    pub bounds: Aabb,
-    pub count: usize,
+/// A node's primitives: their boxes and indices, partitioned together, so
+/// that every pass reads the boxes in memory order (not through the indices).
+struct Prims<'a> {
+    boxes: &'a mut [Aabb3A],
+    ids: &'a mut [u32],
+}
+
+impl<'a> Prims<'a> {
+    fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    fn split_at(self, mid: usize) -> (Prims<'a>, Prims<'a>) {
+        let (lb, rb) = self.boxes.split_at_mut(mid);
+        let (li, ri) = self.ids.split_at_mut(mid);
+        (Prims { boxes: lb, ids: li }, Prims { boxes: rb, ids: ri })
+    }
 }
 
 /// A node's bounds and the bounds of its primitives' centroids.
-type NodeBounds = (Aabb, Aabb);
+type NodeBounds = (Aabb3A, Aabb3A);
+
+fn node_bounds(boxes: &[Aabb3A]) -> NodeBounds {
+    let mut b = Aabb3A::EMPTY;
+    let mut c = Aabb3A::EMPTY;
+    for p in boxes {
+        b = b.union(p);
+        c.grow(p.center());
+    }
+    (b, c)
+}
 
 impl Ctx<'_> {
-    fn node_bounds(&self, prims: &[u32]) -> NodeBounds {
-        let mut b = Aabb::EMPTY;
-        let mut c = Aabb::EMPTY;
-        for &p in prims {
-            b = b.union(&self.bounds[p as usize]);
-            c.grow(self.centroids[p as usize]);
-        }
-        (b, c)
-    }
-
     /// Builds the subtree over `prims` (which start at `first` in the global
     /// order and have bounds `nb`); returns its nodes with the subtree root
     /// at index 0.
-    fn subtree(&self, prims: &mut [u32], first: u32, depth: usize, nb: NodeBounds) -> Vec<Node> {
+    fn subtree(&self, mut prims: Prims, first: u32, depth: usize, nb: NodeBounds) -> Vec<Node> {
+        let mut bins = Bins::new();
         if prims.len() <= PARALLEL_THRESHOLD {
             let mut nodes = Vec::with_capacity(2 * prims.len().div_ceil(2));
             nodes.push(Node::default_leaf());
-            self.subdivide_serial(&mut nodes, 0, prims, first, depth, nb);
+            self.subdivide_serial(&mut nodes, &mut bins, 0, prims, first, depth, nb);
             return nodes;
         }
         let mut root = Node::default_leaf();
-        root.set_bounds(&nb.0);
-        let Some((mid, [lb, rb])) = self.choose_and_partition(prims, &nb, depth) else {
+        root.set_bounds(&nb.0.into());
+        let Some((mid, [lb, rb])) = self.choose_and_partition(&mut bins, &mut prims, &nb, depth) else {
             root.left_first = first;
             root.count = prims.len() as u32;
             return vec![root];
         };
-        let (lp, rp) = prims.split_at_mut(mid);
+        let (lp, rp) = prims.split_at(mid);
         let (left, right) = rayon::join(
             || self.subtree(lp, first, depth + 1, lb),
             || self.subtree(rp, first + mid as u32, depth + 1, rb),
@@ -250,17 +262,19 @@ impl Ctx<'_> {
         nodes
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn subdivide_serial(
         &self,
         nodes: &mut Vec<Node>,
+        bins: &mut Bins,
         index: usize,
-        prims: &mut [u32],
+        mut prims: Prims,
         first: u32,
         depth: usize,
         nb: NodeBounds,
     ) {
-        nodes[index].set_bounds(&nb.0);
-        let Some((mid, [lb, rb])) = self.choose_and_partition(prims, &nb, depth) else {
+        nodes[index].set_bounds(&nb.0.into());
+        let Some((mid, [lb, rb])) = self.choose_and_partition(bins, &mut prims, &nb, depth) else {
             nodes[index].left_first = first;
             nodes[index].count = prims.len() as u32;
             return;
@@ -270,16 +284,17 @@ impl Ctx<'_> {
         nodes.push(Node::default_leaf());
         nodes[index].left_first = left as u32;
         nodes[index].count = 0;
-        let (lp, rp) = prims.split_at_mut(mid);
-        self.subdivide_serial(nodes, left, lp, first, depth + 1, lb);
-        self.subdivide_serial(nodes, left + 1, rp, first + mid as u32, depth + 1, rb);
+        let (lp, rp) = prims.split_at(mid);
+        self.subdivide_serial(nodes, bins, left, lp, first, depth + 1, lb);
+        self.subdivide_serial(nodes, bins, left + 1, rp, first + mid as u32, depth + 1, rb);
     }
 
     /// Picks a split, or None for a leaf; partitions `prims` and returns the
     /// number that went left (always in 1..len) and both sides' bounds.
     fn choose_and_partition(
         &self,
-        prims: &mut [u32],
+        bins: &mut Bins,
+        prims: &mut Prims,
         nb: &NodeBounds,
         depth: usize,
     ) -> Option<(usize, [NodeBounds; 2])> {
@@ -287,55 +302,77 @@ impl Ctx<'_> {
         if n <= 1 {
             return None;
         }
-        let halves = |prims: &[u32]| {
-            let (l, r) = prims.split_at(n / 2);
-            Some((n / 2, [self.node_bounds(l), self.node_bounds(r)]))
+        let halves = |boxes: &[Aabb3A]| {
+            let (l, r) = boxes.split_at(n / 2);
+            Some((n / 2, [node_bounds(l), node_bounds(r)]))
         };
         if depth >= SAH_DEPTH_LIMIT {
-            return if n > self.settings.max_leaf() { halves(prims) } else { None };
+            return if n > self.settings.max_leaf() { halves(prims.boxes) } else { None };
         }
         let (bounds, cbounds) = nb;
         let costs = self.settings.costs;
         let leaf_cost = costs.intersection * n as f32 * bounds.half_area();
-        let bins = self.settings.bins_for(n);
-        let prim = |i: usize| (self.bounds[prims[i] as usize], self.centroids[prims[i] as usize]);
-        match best_object_split(n, prim, cbounds, bins) {
+        let boxes = &*prims.boxes;
+        match best_object_split(bins, n, |i| boxes[i], cbounds, self.settings.bins_for(n)) {
             Some(split) => {
                 let split_cost = costs.traversal * bounds.half_area() + costs.intersection * split.cost;
                 if split_cost >= leaf_cost && n <= self.settings.max_leaf() {
                     return None;
                 }
-                let (mid, lc, rc) = self.partition(prims, &split, bins);
+                let (mid, lc, rc) = partition(prims, &split);
                 // A split that puts everything on one side cannot happen for
                 // a bin boundary chosen between non-empty bins; guard anyway.
                 if mid == 0 || mid == n {
-                    return halves(prims);
+                    return halves(prims.boxes);
                 }
                 Some((mid, [(split.left, lc), (split.right, rc)]))
             }
             None if n <= self.settings.max_leaf() => None,
             // All centroids coincide: half the primitives each way.
-            None => halves(prims),
+            None => halves(prims.boxes),
         }
     }
+}
 
-    /// Partitions `prims` in place by `split`; returns the number that went
-    /// left and the centroid bounds of both sides (the sides' bounds are the
-    /// split's, so no pass over the children is needed).
-    fn partition(&self, prims: &mut [u32], split: &ObjectSplit, bins: usize) -> (usize, Aabb, Aabb) {
-        let (mut lc, mut rc) = (Aabb::EMPTY, Aabb::EMPTY);
-        let mut i = 0;
-        for j in 0..prims.len() {
-            let c = self.centroids[prims[j] as usize];
-            if split.goes_left(c, bins) {
-                lc.grow(c);
-                prims.swap(i, j);
-                i += 1;
-            } else {
-                rc.grow(c);
-            }
+/// Partitions `prims` in place by `split`; returns the number that went
+/// left and the centroid bounds of both sides (the sides' bounds are the
+/// split's, so no pass over the children is needed).
+fn partition(prims: &mut Prims, split: &ObjectSplit) -> (usize, Aabb3A, Aabb3A) {
+    let (mut lc, mut rc) = (Aabb3A::EMPTY, Aabb3A::EMPTY);
+    let mut i = 0;
+    for j in 0..prims.len() {
+        let c = prims.boxes[j].center();
+        if split.goes_left(c) {
+            lc.grow(c);
+            prims.boxes.swap(i, j);
+            prims.ids.swap(i, j);
+            i += 1;
+        } else {
+            rc.grow(c);
         }
-        (i, lc, rc)
+    }
+    (i, lc, rc)
+}
+
+/// The per-axis bins of a node. One set serves every node of a serial
+/// subtree (a node clears only the bins it uses), so small nodes do not pay
+/// for clearing all `MAX_BINS`.
+pub(super) struct Bins {
+    boxes: [[Aabb3A; MAX_BINS]; 3],
+    counts: [[u32; MAX_BINS]; 3],
+    /// The right-to-left sweep's box and area times count at each boundary.
+    right: [Aabb3A; MAX_BINS],
+    right_cost: [f32; MAX_BINS],
+}
+
+impl Bins {
+    pub fn new() -> Bins {
+        Bins {
+            boxes: [[Aabb3A::EMPTY; MAX_BINS]; 3],
+            counts: [[0; MAX_BINS]; 3],
+            right: [Aabb3A::EMPTY; MAX_BINS],
+            right_cost: [0.0; MAX_BINS],
+        }
     }
 }
 
@@ -349,69 +386,134 @@ pub(super) struct ObjectSplit {
     pub cmin: f32,
     pub scale: f32,
     /// Bounds of the two sides.
-    pub left: Aabb,
-    pub right: Aabb,
+    pub left: Aabb3A,
+    pub right: Aabb3A,
 }
 
 impl ObjectSplit {
-    /// Whether a primitive with centroid `c` goes left.
+    /// Whether a primitive with centroid `c` goes left: `bin_of(c) < bin`
+    /// without the cast (the bin is below `bin` exactly when the scaled
+    /// offset is, and NaN or negative offsets bin to 0).
     #[inline]
-    pub fn goes_left(&self, c: Vec3, bins: usize) -> bool {
-        bin_of(c[self.axis], self.cmin, self.scale, bins) < self.bin
+    pub fn goes_left(&self, c: Vec3A) -> bool {
+        !((c[self.axis] - self.cmin) * self.scale >= self.bin as f32)
     }
 }
 
 /// The cheapest bin boundary over `n` primitives (`prim(i)` gives the
-/// bounds and centroid of the i-th), or None when every centroid coincides.
+/// bounds of the i-th, binned by its centre; `cbounds` bounds the centres),
+/// or None when every centroid coincides.
 pub(super) fn best_object_split(
+    scratch: &mut Bins,
     n: usize,
-    prim: impl Fn(usize) -> (Aabb, Vec3),
-    cbounds: &Aabb,
+    prim: impl Fn(usize) -> Aabb3A,
+    cbounds: &Aabb3A,
     bins: usize,
 ) -> Option<ObjectSplit> {
-    let extent = cbounds.diagonal();
-    let active = extent.to_array().map(|e| e > 0.0);
-    let scale = Vec3::from_array([0, 1, 2].map(|a| if active[a] { bins as f32 / extent[a] } else { 0.0 }));
+    if n == 2 {
+        two_split(prim(0), prim(1), cbounds, bins)
+    } else {
+        binned_split(scratch, n, prim, cbounds, bins)
+    }
+}
+
+/// Per-axis bin scales (`bins / extent`, 0 on a flat axis) and which axes are not flat.
+fn bin_scales(cbounds: &Aabb3A, bins: usize) -> (Vec3A, glam::BVec3A) {
+    let extent = cbounds.max - cbounds.min;
+    let active = extent.cmpgt(Vec3A::ZERO);
+    (Vec3A::select(active, Vec3A::splat(bins as f32) / extent, Vec3A::ZERO), active)
+}
+
+/// What `binned_split` finds for two primitives, without the bins (two in
+/// five nodes hold two primitives): on every axis where their centres
+/// differ, the lower one is in bin 0 (offset 0) and the upper one in bin
+/// `bins - 1` (its offset scales to `bins`, up to rounding), so every
+/// boundary costs the same sum of the two areas and the first, bin 1 of
+/// the first such axis, wins.
+fn two_split(a: Aabb3A, b: Aabb3A, cbounds: &Aabb3A, bins: usize) -> Option<ObjectSplit> {
+    let (scale, active) = bin_scales(cbounds, bins);
+    let axis = (0..3).find(|&k| active.test(k))?;
+    let (left, right) = if a.center()[axis] < b.center()[axis] { (a, b) } else { (b, a) };
+    Some(ObjectSplit {
+        cost: left.half_area() * 1.0 + right.half_area() * 1.0,
+        axis,
+        bin: 1,
+        cmin: cbounds.min[axis],
+        scale: scale[axis],
+        left,
+        right,
+    })
+}
+
+/// The cheapest bin boundary by binning the primitives on all three axes
+/// and sweeping the bins.
+fn binned_split(
+    scratch: &mut Bins,
+    n: usize,
+    prim: impl Fn(usize) -> Aabb3A,
+    cbounds: &Aabb3A,
+    bins: usize,
+) -> Option<ObjectSplit> {
+    let (scale, active) = bin_scales(cbounds, bins);
+    let last = Vec3A::splat((bins - 1) as f32);
+    for axis in 0..3 {
+        scratch.boxes[axis][..bins].fill(Aabb3A::EMPTY);
+        scratch.counts[axis][..bins].fill(0);
+    }
     // All axes binned in one pass over the primitives (a flat axis, scale
     // 0, fills bin 0 and is not swept).
-    let mut binned = [[Bin { bounds: Aabb::EMPTY, count: 0 }; MAX_BINS]; 3];
     for i in 0..n {
-        let (b, c) = prim(i);
+        let b = prim(i);
+        // `bin_of` on the three axes at once: clamping to [0, bins - 1]
+        // before the cast gives what the cast and `min` give (NaN goes to 0:
+        // SIMD max returns its second operand).
+        let slot = ((b.center() - cbounds.min) * scale).max(Vec3A::ZERO).min(last);
         for axis in 0..3 {
-            let slot = &mut binned[axis][bin_of(c[axis], cbounds.min[axis], scale[axis], bins)];
-            slot.count += 1;
-            slot.bounds = slot.bounds.union(&b);
+            // SAFETY: `slot` is finite and in [0, bins - 1]; the mask (a no-op,
+            // bins <= MAX_BINS, a power of two) spares the bounds check.
+            let k = unsafe { slot[axis].to_int_unchecked::<u32>() } as usize & (MAX_BINS - 1);
+            let bin = &mut scratch.boxes[axis][k];
+            *bin = bin.union(&b);
+            scratch.counts[axis][k] += 1;
         }
     }
-    let mut best: Option<ObjectSplit> = None;
-    for axis in (0..3).filter(|&a| active[a]) {
-        let (cmin, scale, bin) = (cbounds.min[axis], scale[axis], &binned[axis]);
+    // (cost, axis, bin, left box, right box) of the cheapest boundary so far.
+    let mut best: Option<(f32, usize, usize, Aabb3A, Aabb3A)> = None;
+    let active = active.bitmask();
+    for axis in (0..3).filter(|&a| active & (1 << a) != 0) {
+        let (boxes, counts) = (&scratch.boxes[axis], &scratch.counts[axis]);
         // Sweep from the right to get suffix areas, then from the left.
-        let mut right_bounds = [Aabb::EMPTY; MAX_BINS];
-        let mut right_cost = [0f32; MAX_BINS];
-        let mut acc = Aabb::EMPTY;
-        let mut count = 0;
+        let mut acc = Aabb3A::EMPTY;
+        let mut count = 0usize;
         for i in (1..bins).rev() {
-            acc = acc.union(&bin[i].bounds);
-            count += bin[i].count;
-            right_bounds[i] = acc;
-            right_cost[i] = acc.half_area() * count as f32;
+            acc = acc.union(&boxes[i]);
+            count += counts[i] as usize;
+            scratch.right[i] = acc;
+            scratch.right_cost[i] = acc.half_area() * count as f32;
         }
-        let mut acc = Aabb::EMPTY;
-        let mut count = 0;
+        let mut acc = Aabb3A::EMPTY;
+        let mut count = 0usize;
         for i in 1..bins {
-            acc = acc.union(&bin[i - 1].bounds);
-            count += bin[i - 1].count;
+            acc = acc.union(&boxes[i - 1]);
+            count += counts[i - 1] as usize;
             if count == 0 || count == n {
                 continue;
             }
-            let cost = acc.half_area() * count as f32 + right_cost[i];
-            if best.as_ref().is_none_or(|b| cost < b.cost) {
-                best = Some(ObjectSplit { cost, axis, bin: i, cmin, scale, left: acc, right: right_bounds[i] });
+            let cost = acc.half_area() * count as f32 + scratch.right_cost[i];
+            if best.is_none_or(|b| cost < b.0) {
+                best = Some((cost, axis, i, acc, scratch.right[i]));
             }
         }
     }
-    best
+    best.map(|(cost, axis, bin, left, right)| ObjectSplit {
+        cost,
+        axis,
+        bin,
+        cmin: cbounds.min[axis],
+        scale: scale[axis],
+        left,
+        right,
+    })
 }
 
 #[inline]
@@ -427,10 +529,12 @@ impl Node {
 
 #[cfg(test)]
 mod tests {
+    use glam::Vec3;
+
     use super::*;
     use crate::accel::bvh::{sah_cost, shape, validate};
 
-    fn boxes(n: usize, seed: u64) -> (Vec<Aabb>, Vec<Vec3>) {
+    fn boxes(n: usize, seed: u64) -> Vec<Aabb> {
         let mut s = seed;
         let mut next = || {
             s ^= s << 13;
@@ -438,14 +542,12 @@ mod tests {
             s ^= s << 17;
             (s >> 40) as f32 / (1u64 << 24) as f32
         };
-        let b: Vec<Aabb> = (0..n)
+        (0..n)
             .map(|_| {
                 let c = Vec3::new(next(), next(), next()) * 100.0;
                 Aabb { min: c, max: c + Vec3::new(next(), next(), next()) }
             })
-            .collect();
-        let c = b.iter().map(Aabb::center).collect();
-        (b, c)
+            .collect()
     }
 
     fn check(built: &Built, bounds: &[Aabb], settings: &BuildSettings) {
@@ -460,19 +562,19 @@ mod tests {
     fn invariants_small_and_parallel() {
         let s = BuildSettings::default();
         for n in [1, 2, 3, 17, 1000, 40_000] {
-            let (b, c) = boxes(n, 7 + n as u64);
-            let built = build(&b, &c, &s);
+            let b = boxes(n, 7 + n as u64);
+            let built = build(&b, &s);
             check(&built, &b, &s);
         }
     }
 
     #[test]
     fn same_tree_on_one_and_many_threads() {
-        let (b, c) = boxes(50_000, 3);
+        let b = boxes(50_000, 3);
         let s = BuildSettings::default();
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        let a = one.install(|| build(&b, &c, &s));
-        let m = build(&b, &c, &s);
+        let a = one.install(|| build(&b, &s));
+        let m = build(&b, &s);
         assert_eq!(a.nodes, m.nodes);
         assert_eq!(a.order, m.order);
     }
@@ -480,9 +582,8 @@ mod tests {
     #[test]
     fn coincident_centroids_split_by_count_with_bounded_depth() {
         let b = vec![Aabb { min: Vec3::ZERO, max: Vec3::ONE }; 100_000];
-        let c = vec![Vec3::splat(0.5); 100_000];
         let s = BuildSettings::default();
-        let built = build(&b, &c, &s);
+        let built = build(&b, &s);
         check(&built, &b, &s);
         let (depth, _) = shape(&built.nodes);
         assert!(depth <= 20, "depth {depth}");
@@ -490,11 +591,76 @@ mod tests {
 
     #[test]
     fn more_bins_never_hurt_much_and_cost_is_sane() {
-        let (b, c) = boxes(20_000, 11);
-        let c8 = sah_cost(&build(&b, &c, &BuildSettings::fast()).nodes, SahCosts::default());
-        let c32 = sah_cost(&build(&b, &c, &BuildSettings::quality()).nodes, SahCosts::default());
+        let b = boxes(20_000, 11);
+        let c8 = sah_cost(&build(&b, &BuildSettings::fast()).nodes, SahCosts::default());
+        let c32 = sah_cost(&build(&b, &BuildSettings::quality()).nodes, SahCosts::default());
         assert!(c32 <= c8 * 1.05, "{c32} vs {c8}");
         // Far better than one big leaf (cost = N).
         assert!(c32 < 20_000.0 / 50.0);
+    }
+
+    #[test]
+    fn binning_and_partition_agree_with_bin_of() {
+        // Centroid extents from subnormal (the scale overflows to infinity)
+        // to huge: the vector bin index and the cast-free `goes_left` put
+        // every primitive where the scalar `bin_of` does.
+        for (spread, bins) in [(1e-40f32, 4), (1e-3, 7), (1.0, 16), (3e37, 32)] {
+            let b: Vec<Aabb3A> = boxes(200, 5)
+                .iter()
+                .map(|a| {
+                    let c = a.center() / 100.0 * spread;
+                    Aabb3A::from(&Aabb { min: c, max: c })
+                })
+                .collect();
+            let mut cb = Aabb3A::EMPTY;
+            b.iter().for_each(|p| cb.grow(p.center()));
+            let mut scratch = Bins::new();
+            let split = best_object_split(&mut scratch, b.len(), |i| b[i], &cb, bins).expect("a split");
+            for p in &b {
+                let c = p.center();
+                let scalar = bin_of(c[split.axis], split.cmin, split.scale, bins);
+                assert_eq!(split.goes_left(c), scalar < split.bin, "spread {spread} centroid {c}");
+            }
+            for axis in 0..3 {
+                let mut counts = [0u32; MAX_BINS];
+                let scale = if cb.max[axis] > cb.min[axis] { bins as f32 / (cb.max[axis] - cb.min[axis]) } else { 0.0 };
+                b.iter().for_each(|p| counts[bin_of(p.center()[axis], cb.min[axis], scale, bins)] += 1);
+                assert_eq!(scratch.counts[axis][..bins], counts[..bins], "spread {spread} axis {axis}");
+            }
+        }
+    }
+
+    #[test]
+    fn two_primitives_split_as_the_bins_do() {
+        let pairs = boxes(400, 13);
+        for (k, pair) in pairs.chunks(2).enumerate() {
+            let mut pair: Vec<Aabb3A> = pair.iter().map(Aabb3A::from).collect();
+            // Some pairs share a centre coordinate (a flat axis), one pair all of them.
+            if k % 3 == 1 {
+                pair[1].min.x = pair[0].min.x;
+                pair[1].max.x = pair[0].max.x;
+            }
+            if k == 5 {
+                pair[1] = pair[0];
+            }
+            let mut cb = Aabb3A::EMPTY;
+            pair.iter().for_each(|p| cb.grow(p.center()));
+            for bins in [2, 4, 9, 16] {
+                let fast = two_split(pair[0], pair[1], &cb, bins);
+                let binned = binned_split(&mut Bins::new(), 2, |i| pair[i], &cb, bins);
+                let key = |s: &ObjectSplit| {
+                    let (l, r) = (Aabb::from(s.left), Aabb::from(s.right));
+                    (
+                        s.cost.to_bits(),
+                        s.axis,
+                        s.bin,
+                        s.cmin.to_bits(),
+                        s.scale.to_bits(),
+                        [l.min, l.max, r.min, r.max].map(|v| v.to_array().map(f32::to_bits)),
+                    )
+                };
+                assert_eq!(fast.as_ref().map(key), binned.as_ref().map(key), "pair {k}, {bins} bins");
+            }
+        }
     }
 }

@@ -64,6 +64,8 @@ pub struct BvhStats {
     /// The constants both costs were computed with.
     pub costs: SahCosts,
     pub build_time: Duration,
+    /// Of `build_time`, the collapse to the 8-wide tree (`wide::Bvh8::collapse`).
+    pub collapse_time: Duration,
 }
 
 /// Cost constants of the surface area heuristic.

@@ -214,9 +214,8 @@ mod tests {
                 let built = build(&b).unwrap();
                 check(&built, &b);
                 if n >= 100 {
-                    let c = b.iter().map(Aabb::center).collect::<Vec<_>>();
                     let s = BuildSettings { max_leaf_size: 1, ..Default::default() };
-                    let top_down = sah_cost(&binned(&b, &c, &s).nodes, SahCosts::default());
+                    let top_down = sah_cost(&binned(&b, &s).nodes, SahCosts::default());
                     let clustered_cost = sah_cost(&built.nodes, SahCosts::default());
                     // Measured: 0.97-1.05x the binned cost on clustered
                     // boxes, 1.14x on uniform ones (greedy merging of small

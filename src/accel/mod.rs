@@ -68,6 +68,10 @@ pub struct AccelStats {
     /// Triangle-weighted mean of the BLAS SAH costs.
     pub blas_sah_cost: f32,
     pub blas_build_time: Duration,
+    /// The BLASes' 8-wide nodes, and the thread time their collapses took
+    /// (summed over the trees, which are built in parallel).
+    pub blas_wide_nodes: usize,
+    pub blas_collapse_time: Duration,
     pub tlas: BvhStats,
     pub instances_in_tlas: usize,
     pub skips_tlas: bool,
@@ -172,6 +176,8 @@ impl Accel {
             blas_references: self.blases.iter().map(|b| b.stats.references).sum(),
             blas_sah_cost: if tris == 0 { 0.0 } else { (weighted / tris as f64) as f32 },
             blas_build_time: self.blas_build_time,
+            blas_wide_nodes: self.blases.iter().map(|b| b.wide.nodes.len()).sum(),
+            blas_collapse_time: self.blases.iter().map(|b| b.stats.collapse_time).sum(),
             tlas: self.tlas.stats.clone(),
             instances_in_tlas: self.tlas.instance_ids.len(),
             skips_tlas: self.lone_instance.is_some(),

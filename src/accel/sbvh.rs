@@ -19,10 +19,17 @@
 use glam::{DVec3, Vec3};
 
 use super::build::{
-    best_object_split, bin_of, Bin, BuildSettings, Built, MAX_BINS, PARALLEL_THRESHOLD, SAH_DEPTH_LIMIT,
+    best_object_split, bin_of, Bins, BuildSettings, Built, MAX_BINS, PARALLEL_THRESHOLD, SAH_DEPTH_LIMIT,
 };
 use super::bvh::Node;
-use crate::geom::Aabb;
+use crate::geom::{Aabb, Aabb3A};
+
+/// A spatial-split bin: the clipped boxes of the references that enter it.
+#[derive(Clone, Copy)]
+struct Bin {
+    bounds: Aabb,
+    count: usize,
+}
 
 /// A triangle, or the part of it inside `bounds`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -172,12 +179,13 @@ impl Ctx<'_> {
             return if n > max_leaf { Ok(halves(refs)) } else { Err(refs) };
         }
         let bins = self.settings.bins();
-        let mut cbounds = Aabb::EMPTY;
+        let mut cbounds = Aabb3A::EMPTY;
         for r in &refs {
-            cbounds.grow(r.bounds.center());
+            cbounds.grow(Aabb3A::from(&r.bounds).center());
         }
-        let object = best_object_split(n, |i| (refs[i].bounds, refs[i].bounds.center()), &cbounds, bins);
-        let overlap = object.as_ref().map_or(f32::INFINITY, |o| intersection(&o.left, &o.right).half_area());
+        let object = best_object_split(&mut Bins::new(), n, |i| Aabb3A::from(&refs[i].bounds), &cbounds, bins);
+        let overlap =
+            object.as_ref().map_or(f32::INFINITY, |o| intersection(&o.left.into(), &o.right.into()).half_area());
         let spatial = if overlap > self.min_overlap { self.best_spatial_split(&refs, bounds) } else { None };
         let costs = self.settings.costs;
         let area = bounds.half_area();
@@ -197,7 +205,7 @@ impl Ctx<'_> {
         match object {
             Some(o) => {
                 let (l, r): (Vec<Reference>, Vec<Reference>) =
-                    refs.into_iter().partition(|r| o.goes_left(r.bounds.center(), bins));
+                    refs.into_iter().partition(|r| o.goes_left(Aabb3A::from(&r.bounds).center()));
                 // A boundary between non-empty bins never leaves a side empty.
                 debug_assert!(!l.is_empty() && !r.is_empty());
                 Ok((l, r))
@@ -523,8 +531,7 @@ mod tests {
         let sb = build(&tris, &s);
         assert!(sb.built.order.len() > tris.len(), "some triangles were split");
         let bounds: Vec<Aabb> = tris.iter().map(|t| Aabb::from_points(t)).collect();
-        let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
-        let binned = crate::accel::build::build(&bounds, &centroids, &s);
+        let binned = crate::accel::build::build(&bounds, &s);
         let (c_sbvh, c_binned) =
             (sah_cost(&sb.built.nodes, SahCosts::default()), sah_cost(&binned.nodes, SahCosts::default()));
         assert!(c_sbvh < c_binned * 0.9, "SBVH {c_sbvh} vs binned {c_binned}");

@@ -166,12 +166,12 @@ impl Tlas {
             TlasBuilder::Cluster => cluster::build(&bounds),
             TlasBuilder::Binned => None,
         };
-        let built = clustered.unwrap_or_else(|| {
-            let centroids: Vec<Vec3> = bounds.iter().map(Aabb::center).collect();
-            build(&bounds, &centroids, &settings)
-        });
+        let built = clustered.unwrap_or_else(|| build(&bounds, &settings));
         let (depth, leaves) = shape(&built.nodes);
         let sah = sah_cost(&built.nodes, settings.costs);
+        let collapse_start = Instant::now();
+        let wide = Bvh8::collapse(&built.nodes);
+        let collapse_time = collapse_start.elapsed();
         let stats = BvhStats {
             nodes: built.nodes.len(),
             leaves,
@@ -182,9 +182,9 @@ impl Tlas {
             sah_cost_at_build: sah,
             costs: settings.costs,
             build_time: start.elapsed(),
+            collapse_time,
         };
         let instance_ids = built.order.iter().map(|&o| ids[o as usize]).collect();
-        let wide = Bvh8::collapse(&built.nodes);
         Tlas { nodes: built.nodes, wide, instance_ids, stats }
     }
 

@@ -140,21 +140,26 @@ impl Bvh8 {
         let mut todo = vec![(0usize, 0u32)];
         while let Some((wide, b)) = todo.pop() {
             let n = &binary[b as usize];
-            let mut slots: Vec<u32> = vec![n.left_first, n.left_first + 1];
-            while slots.len() < WIDTH {
-                // Open the interior child of largest area.
-                let widest = slots
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &c)| !binary[c as usize].is_leaf())
-                    .max_by(|a, b| area(binary, *a.1).total_cmp(&area(binary, *b.1)))
-                    .map(|(k, _)| k);
+            // The binary nodes that become this node's children, and their
+            // areas (computed once each, not at every comparison).
+            let mut slots = Slots { nodes: [0; WIDTH], areas: [0.0; WIDTH], len: 0 };
+            slots.push(binary, n.left_first);
+            slots.push(binary, n.left_first + 1);
+            while slots.len < WIDTH {
+                // Open the interior child of largest area (the last of equals).
+                let widest = (0..slots.len).filter(|&k| !binary[slots.nodes[k] as usize].is_leaf()).reduce(|w, k| {
+                    if slots.areas[k].total_cmp(&slots.areas[w]).is_ge() {
+                        k
+                    } else {
+                        w
+                    }
+                });
                 let Some(k) = widest else { break };
-                let c = slots.swap_remove(k);
-                let cn = &binary[c as usize];
-                slots.push(cn.left_first);
-                slots.push(cn.left_first + 1);
+                let cn = &binary[slots.swap_remove(k) as usize];
+                slots.push(binary, cn.left_first);
+                slots.push(binary, cn.left_first + 1);
             }
+            let slots = &mut slots.nodes[..slots.len];
             // Keep the binary tree's left-to-right order: leaves then cover
             // the primitive array in order, which `validate` relies on.
             slots.sort_unstable();
@@ -329,8 +334,28 @@ impl TriangleSoa {
     }
 }
 
-fn area(binary: &[Node], i: u32) -> f32 {
-    binary[i as usize].bounds().half_area()
+/// The binary nodes a wide node is being collapsed from, with their areas.
+struct Slots {
+    nodes: [u32; WIDTH],
+    areas: [f32; WIDTH],
+    len: usize,
+}
+
+impl Slots {
+    fn push(&mut self, binary: &[Node], node: u32) {
+        self.nodes[self.len] = node;
+        self.areas[self.len] = binary[node as usize].bounds().half_area();
+        self.len += 1;
+    }
+
+    /// Removes slot `k`, moving the last slot into it (as `Vec::swap_remove`).
+    fn swap_remove(&mut self, k: usize) -> u32 {
+        let node = self.nodes[k];
+        self.len -= 1;
+        self.nodes[k] = self.nodes[self.len];
+        self.areas[k] = self.areas[self.len];
+        node
+    }
 }
 
 #[cfg(test)]
@@ -340,7 +365,7 @@ mod tests {
     use super::*;
     use crate::accel::build::{build, BuildSettings};
 
-    fn random_boxes(n: usize) -> (Vec<Aabb>, Vec<Vec3>) {
+    fn random_boxes(n: usize) -> Vec<Aabb> {
         let mut x = 0x2545_F491_4F6C_DD1Du64;
         let mut f = move || {
             x ^= x << 13;
@@ -348,22 +373,20 @@ mod tests {
             x ^= x << 17;
             (x >> 40) as f32 / (1u64 << 24) as f32
         };
-        let boxes: Vec<Aabb> = (0..n)
+        (0..n)
             .map(|_| {
                 let c = Vec3::new(f(), f(), f()) * 100.0;
                 let h = Vec3::new(f(), f(), f());
                 Aabb { min: c - h, max: c + h }
             })
-            .collect();
-        let centroids = boxes.iter().map(Aabb::center).collect();
-        (boxes, centroids)
+            .collect()
     }
 
     #[test]
     fn collapse_keeps_every_primitive_and_box() {
         for n in [1, 2, 7, 8, 9, 100, 5000] {
-            let (boxes, centroids) = random_boxes(n);
-            let built = build(&boxes, &centroids, &BuildSettings::default());
+            let boxes = random_boxes(n);
+            let built = build(&boxes, &BuildSettings::default());
             let wide = Bvh8::collapse(&built.nodes);
             wide.validate(n).unwrap_or_else(|e| panic!("{n} primitives: {e}"));
             assert_eq!(wide.root.unwrap().1, built.nodes[0].bounds());
@@ -379,8 +402,8 @@ mod tests {
 
     #[test]
     fn validate_catches_broken_trees() {
-        let (boxes, centroids) = random_boxes(300);
-        let built = build(&boxes, &centroids, &BuildSettings::default());
+        let boxes = random_boxes(300);
+        let built = build(&boxes, &BuildSettings::default());
         let good = Bvh8::collapse(&built.nodes);
         let mut lost = good.clone();
         let k = lost.nodes[0].occupied.trailing_zeros() as usize;

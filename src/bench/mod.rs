@@ -767,8 +767,9 @@ pub fn run(
     report
 }
 
-/// Build times of raypack (`Accel::build`: all BLASes, and BLASes plus
-/// TLAS) and of the rival's builds, per thread count, `reps` builds each
+/// Build times of raypack (`Accel::build`: all BLASes, BLASes plus TLAS,
+/// and the thread time of the BLASes' collapse to 8-wide nodes, part of the
+/// first) and of the rival's builds, per thread count, `reps` builds each
 /// interleaved (raypack, then the rival's), medians.
 pub fn time_builds(world: &World, threads: &[usize], reps: usize, rival: &dyn Rival) -> Vec<BuildTime> {
     let mut out = Vec::new();
@@ -780,14 +781,15 @@ pub fn time_builds(world: &World, threads: &[usize], reps: usize, rival: &dyn Ri
             None => times.push((what, vec![d.as_secs_f64()])),
         };
         for _ in 0..reps.max(1) {
-            let (blas, total) = pool.install(|| {
+            let (accel, total) = pool.install(|| {
                 let start = Instant::now();
                 let accel = Accel::build(&world.scene, &world.accel.settings);
-                (accel.blas_build_time, start.elapsed())
+                (accel, start.elapsed())
             });
             let builder = world.accel.settings.builder;
-            add(format!("raypack BLAS ({builder})"), blas);
+            add(format!("raypack BLAS ({builder})"), accel.blas_build_time);
             add(format!("raypack BLAS+TLAS ({builder})"), total);
+            add(format!("raypack BLAS collapse to 8-wide, thread time ({builder})"), accel.stats().blas_collapse_time);
             for (what, d) in rival.time_builds(world, n) {
                 add(what, d);
             }

@@ -429,7 +429,8 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
     ));
     line(format!(
         "BLAS: {} trees, {} nodes, {} leaves, max depth {}, SAH cost {:.2} (triangle-weighted mean), \
-         {} references to {} triangles (x{:.3}), build {:.1} ms ({} builder)",
+         {} references to {} triangles (x{:.3}), build {:.1} ms ({} builder); 8-wide: {} nodes, \
+         collapse {:.1} ms of thread time",
         a.blas_count,
         a.blas_nodes,
         a.blas_leaves,
@@ -439,7 +440,9 @@ pub fn describe(world: &World, load_s: f64, path: Option<&Path>) -> String {
         a.blas_triangles,
         a.blas_references as f64 / a.blas_triangles.max(1) as f64,
         a.blas_build_time.as_secs_f64() * 1e3,
-        world.accel.settings.builder
+        world.accel.settings.builder,
+        a.blas_wide_nodes,
+        a.blas_collapse_time.as_secs_f64() * 1e3
     ));
     line(format!(
         "TLAS: {} instances, {} nodes, depth {}, SAH cost {:.2}, build {:.3} ms ({} builder){}",

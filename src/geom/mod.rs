@@ -5,7 +5,7 @@
 pub mod aabb;
 pub mod numerics;
 
-pub use aabb::Aabb;
+pub use aabb::{Aabb, Aabb3A};
 
 use glam::Vec3;
 
