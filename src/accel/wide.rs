@@ -305,15 +305,12 @@ const PAD: usize = WIDTH - 1;
 
 impl TriangleSoa {
     pub fn new(triangles: &[[Vec3; 3]]) -> TriangleSoa {
-        let mut coords: [Vec<f32>; 9] = Default::default();
         if triangles.is_empty() {
-            return TriangleSoa { coords };
+            return TriangleSoa::default();
         }
+        let mut coords: [Vec<f32>; 9] = std::array::from_fn(|_| vec![0.0; triangles.len() + PAD]);
         for (k, c) in coords.iter_mut().enumerate() {
-            let (vertex, axis) = (k / 3, k % 3);
-            c.reserve_exact(triangles.len() + PAD);
-            c.extend(triangles.iter().map(|t| t[vertex][axis]));
-            c.resize(triangles.len() + PAD, 0.0);
+            copy_coordinate(k, triangles, c);
         }
         TriangleSoa { coords }
     }
@@ -321,16 +318,21 @@ impl TriangleSoa {
     /// Overwrites the coordinates with those of `triangles` (as many as
     /// the arrays were made for: a refit moves vertices, not the layout).
     pub fn update(&mut self, triangles: &[[Vec3; 3]]) {
-        self.coords.par_iter_mut().enumerate().for_each(|(k, c)| {
-            let (vertex, axis) = (k / 3, k % 3);
-            for (x, t) in c.iter_mut().zip(triangles) {
-                *x = t[vertex][axis];
-            }
-        });
+        self.coords.par_iter_mut().enumerate().for_each(|(k, c)| copy_coordinate(k, triangles, c));
     }
 
     pub fn memory_bytes(&self) -> usize {
         self.coords.iter().map(|c| c.len() * 4).sum()
+    }
+}
+
+/// Copies coordinate `k` (`3 * vertex + axis`) of each triangle into `out`.
+fn copy_coordinate(k: usize, triangles: &[[Vec3; 3]], out: &mut [f32]) {
+    // As an array index (`Vec3`'s index is a match per element), so the
+    // loop is one strided load and one store per triangle.
+    let (vertex, axis) = (k / 3, k % 3);
+    for (x, t) in out.iter_mut().zip(triangles) {
+        *x = t[vertex].to_array()[axis];
     }
 }
 
