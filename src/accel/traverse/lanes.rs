@@ -669,6 +669,15 @@ impl<S: Simd> Pick<S> for Uniform {
 /// Lanes differ: select per lane.
 struct Mixed<M>([M; 6]);
 
+impl<M> Mixed<M> {
+    /// From a group's `Soa::perm_bits` (no closure: it would not be
+    /// compiled with the kernel's target features).
+    #[inline(always)]
+    fn of<S: Simd<M = M>>(s: S, b: &[u32; 6]) -> Mixed<M> {
+        Mixed([s.mask(b[0]), s.mask(b[1]), s.mask(b[2]), s.mask(b[3]), s.mask(b[4]), s.mask(b[5])])
+    }
+}
+
 impl<S: Simd> Pick<S> for Mixed<S::M> {
     #[inline(always)]
     fn pick(&self, s: S, v: &Vec3) -> (S::F, S::F, S::F) {
@@ -919,8 +928,7 @@ fn leaf_closest_as<S: Simd, const EXACT: bool>(
     let act = s.mask(active);
     match r.gperm[g] {
         MIXED => {
-            let pb = &r.perm_bits[g];
-            let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
+            let p = Mixed::of(s, &r.perm_bits[g]);
             leaf_closest_with::<S, _, EXACT>(s, &p, r, &ray, b, act, accel, blas, inst, first, count, h)
         }
         id => {
@@ -1073,8 +1081,7 @@ fn leaf_any_as<S: Simd, const EXACT: bool>(
     let mut uncertain = if EXACT { flagged(h, b, S::LANES) } else { 0 };
     let found = match r.gperm[g] {
         MIXED => {
-            let pb = &r.perm_bits[g];
-            let p = Mixed([s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5])]);
+            let p = Mixed::of(s, &r.perm_bits[g]);
             leaf_any_with::<S, _, EXACT>(s, &p, r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
         }
         id => {

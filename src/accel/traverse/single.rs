@@ -227,6 +227,15 @@ impl<S: Simd, const EXACT: bool> Instances<'_, S, EXACT> {
         }
     }
 
+    /// [`finish_tlas`]: walks below `start`, hands the closest hit back in
+    /// `hit`; true when an any-hit query found a hit.
+    #[inline(always)]
+    fn finish(mut self, start: ChildRef, grow: f32, hit: &mut Hit, cost: &mut RayCost) -> bool {
+        self.walk_below(start, grow, cost);
+        *hit = self.hit;
+        self.found
+    }
+
     /// Traces instance `inst`'s BLAS; true when an any-hit query is done.
     #[inline(always)]
     fn instance(&mut self, inst: u32, cost: &mut RayCost) -> bool {
@@ -329,15 +338,11 @@ pub(super) fn finish_tlas<S: Simd>(
     cost: &mut RayCost,
 ) -> bool {
     if pre.edge.is_some() {
-        let mut tlas = Instances::<S, true> { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false };
-        tlas.walk_below(start, grow, cost);
-        *hit = tlas.hit;
-        tlas.found
+        Instances::<S, true> { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false }
+            .finish(start, grow, hit, cost)
     } else {
-        let mut tlas = Instances::<S, false> { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false };
-        tlas.walk_below(start, grow, cost);
-        *hit = tlas.hit;
-        tlas.found
+        Instances::<S, false> { s, accel, ray, pre: *pre, slack, hit: *hit, any, found: false }
+            .finish(start, grow, hit, cost)
     }
 }
 
