@@ -59,12 +59,19 @@ impl Blas {
     /// settings' builder.
     pub fn build(mesh: &Mesh, materials: &[Material], settings: &BuildSettings) -> Blas {
         let start = Instant::now();
-        let (ids, left_out): (Vec<u32>, Vec<u32>) = (0..mesh.triangles.len() as u32).partition(|&i| {
-            let [a, b, c] = mesh.triangle(i as usize);
-            !is_degenerate(a, b, c)
-        });
-        let left_out = left_out.into_iter().map(|i| (i, mesh.triangles[i as usize])).collect();
-        let tris: Vec<[Vec3; 3]> = ids.iter().map(|&i| mesh.triangle(i as usize)).collect();
+        // The triangles built over (their mesh indices and vertices) and those left out.
+        let mut ids = Vec::with_capacity(mesh.triangles.len());
+        let mut tris: Vec<[Vec3; 3]> = Vec::with_capacity(mesh.triangles.len());
+        let mut left_out = Vec::new();
+        for (i, &vertices) in mesh.triangles.iter().enumerate() {
+            let t = mesh.triangle(i);
+            if is_degenerate(t[0], t[1], t[2]) {
+                left_out.push((i as u32, vertices));
+            } else {
+                ids.push(i as u32);
+                tris.push(t);
+            }
+        }
         let built = match settings.builder {
             Builder::Binned => {
                 let bounds: Vec<Aabb> = tris.iter().map(|t| Aabb::from_points(t)).collect();

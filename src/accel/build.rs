@@ -10,7 +10,7 @@
 //! small enough. Large subtrees are built in parallel (rayon) and stitched
 //! together, so the result is the same node array on any thread count.
 
-use glam::Vec3A;
+use glam::{Mat4, Vec3A, Vec4};
 
 use super::bvh::{Node, SahCosts};
 use crate::geom::{Aabb, Aabb3A};
@@ -170,8 +170,8 @@ pub struct Built {
 }
 
 /// Builds a BVH over primitives given by their bounds, binned by the
-/// bounds' centres. Primitives with empty bounds must be filtered out by
-/// the caller.
+/// bounds' centres. Primitives with empty bounds (or NaN) must be filtered
+/// out by the caller (`best_object_split` relies on it).
 pub fn build(bounds: &[Aabb], settings: &BuildSettings) -> Built {
     let mut order: Vec<u32> = (0..bounds.len() as u32).collect();
     if order.is_empty() {
@@ -339,13 +339,18 @@ impl Ctx<'_> {
 /// split's, so no pass over the children is needed).
 fn partition(prims: &mut Prims, split: &ObjectSplit) -> (usize, Aabb3A, Aabb3A) {
     let (mut lc, mut rc) = (Aabb3A::EMPTY, Aabb3A::EMPTY);
+    // One length for both, so that the loop has no bounds checks.
+    let n = prims.boxes.len();
+    let (boxes, ids) = (&mut *prims.boxes, &mut prims.ids[..n]);
     let mut i = 0;
-    for j in 0..prims.len() {
-        let c = prims.boxes[j].center();
+    for j in 0..n {
+        let b = boxes[j];
+        let c = b.center();
         if split.goes_left(c) {
             lc.grow(c);
-            prims.boxes.swap(i, j);
-            prims.ids.swap(i, j);
+            boxes[j] = boxes[i];
+            boxes[i] = b;
+            ids.swap(i, j);
             i += 1;
         } else {
             rc.grow(c);
@@ -359,19 +364,23 @@ fn partition(prims: &mut Prims, split: &ObjectSplit) -> (usize, Aabb3A, Aabb3A) 
 /// for clearing all `MAX_BINS`.
 pub(super) struct Bins {
     boxes: [[Aabb3A; MAX_BINS]; 3],
-    counts: [[u32; MAX_BINS]; 3],
-    /// The right-to-left sweep's box and area times count at each boundary.
-    right: [Aabb3A; MAX_BINS],
-    right_cost: [f32; MAX_BINS],
+    /// Primitives per bin, the three axes side by side (`counts[bin][axis]`)
+    /// so that the sweeps add them for all axes at once (i32 is enough: a
+    /// wide BVH indexes fewer than `wide::MAX_PRIMITIVES`, 2^27).
+    counts: [[i32; 4]; MAX_BINS],
+    /// The sweeps' cost at each boundary (lane = axis), and on which axes
+    /// the boundary is valid (bit = axis).
+    cost: [Vec4; MAX_BINS],
+    valid: [u32; MAX_BINS],
 }
 
 impl Bins {
     pub fn new() -> Bins {
         Bins {
             boxes: [[Aabb3A::EMPTY; MAX_BINS]; 3],
-            counts: [[0; MAX_BINS]; 3],
-            right: [Aabb3A::EMPTY; MAX_BINS],
-            right_cost: [0.0; MAX_BINS],
+            counts: [[0; 4]; MAX_BINS],
+            cost: [Vec4::ZERO; MAX_BINS],
+            valid: [0; MAX_BINS],
         }
     }
 }
@@ -393,16 +402,20 @@ pub(super) struct ObjectSplit {
 impl ObjectSplit {
     /// Whether a primitive with centroid `c` goes left: `bin_of(c) < bin`
     /// without the cast (the bin is below `bin` exactly when the scaled
-    /// offset is, and NaN or negative offsets bin to 0).
+    /// offset is, and NaN or negative offsets bin to 0). Computed on all
+    /// lanes, the split axis's lane being the scalar test, so that the axis
+    /// picks a mask bit rather than a lane.
     #[inline]
     pub fn goes_left(&self, c: Vec3A) -> bool {
-        !((c[self.axis] - self.cmin) * self.scale >= self.bin as f32)
+        let offset = (c - Vec3A::splat(self.cmin)) * self.scale;
+        offset.cmpge(Vec3A::splat(self.bin as f32)).bitmask() & (1 << self.axis) == 0
     }
 }
 
 /// The cheapest bin boundary over `n` primitives (`prim(i)` gives the
 /// bounds of the i-th, binned by its centre; `cbounds` bounds the centres),
-/// or None when every centroid coincides.
+/// or None when every centroid coincides. Every box must be non-empty (no
+/// NaN): `sweep` takes areas without the emptiness test.
 pub(super) fn best_object_split(
     scratch: &mut Bins,
     n: usize,
@@ -458,8 +471,8 @@ fn binned_split(
     let last = Vec3A::splat((bins - 1) as f32);
     for axis in 0..3 {
         scratch.boxes[axis][..bins].fill(Aabb3A::EMPTY);
-        scratch.counts[axis][..bins].fill(0);
     }
+    scratch.counts[..bins].fill([0; 4]);
     // All axes binned in one pass over the primitives (a flat axis, scale
     // 0, fills bin 0 and is not swept).
     for i in 0..n {
@@ -474,46 +487,85 @@ fn binned_split(
             let k = unsafe { slot[axis].to_int_unchecked::<u32>() } as usize & (MAX_BINS - 1);
             let bin = &mut scratch.boxes[axis][k];
             *bin = bin.union(&b);
-            scratch.counts[axis][k] += 1;
+            scratch.counts[k][axis] += 1;
         }
     }
-    // (cost, axis, bin, left box, right box) of the cheapest boundary so far.
-    let mut best: Option<(f32, usize, usize, Aabb3A, Aabb3A)> = None;
-    let active = active.bitmask();
-    for axis in (0..3).filter(|&a| active & (1 << a) != 0) {
-        let (boxes, counts) = (&scratch.boxes[axis], &scratch.counts[axis]);
-        // Sweep from the right to get suffix areas, then from the left.
-        let mut acc = Aabb3A::EMPTY;
-        let mut count = 0usize;
-        for i in (1..bins).rev() {
-            acc = acc.union(&boxes[i]);
-            count += counts[i] as usize;
-            scratch.right[i] = acc;
-            scratch.right_cost[i] = acc.half_area() * count as f32;
-        }
-        let mut acc = Aabb3A::EMPTY;
-        let mut count = 0usize;
+    let (axis, bin, cost) = sweep(scratch, n, bins, active)?;
+    // The two sides' boxes, unioned in the order the sweeps union them.
+    let boxes = &scratch.boxes[axis];
+    let left = boxes[..bin].iter().fold(Aabb3A::EMPTY, |acc, b| acc.union(b));
+    let right = boxes[bin..bins].iter().rev().fold(Aabb3A::EMPTY, |acc, b| acc.union(b));
+    Some(ObjectSplit { cost, axis, bin, cmin: cbounds.min[axis], scale: scale[axis], left, right })
+}
+
+/// The cheapest boundary (axis, bin, cost) over the binned primitives: the
+/// first valid boundary (both sides hold primitives) of a sweep axis by axis,
+/// bin by bin, unless a later one is strictly cheaper (NaN never is). Both
+/// sweeps run on the three axes at once (lane = axis), the choice is then
+/// made in that order. Areas are taken without `half_area`'s emptiness
+/// test: a side that holds primitives is not empty (their boxes are not),
+/// and a boundary with an empty side is not valid.
+fn sweep(scratch: &mut Bins, n: usize, bins: usize, active: glam::BVec3A) -> Option<(usize, usize, f32)> {
+    let boxes = &scratch.boxes;
+    let union = |acc: [Aabb3A; 3], i: usize| [0, 1, 2].map(|axis| acc[axis].union(&boxes[axis][i]));
+    // Right to left: each boundary's right side, area times count.
+    let (mut acc, mut count) = ([Aabb3A::EMPTY; 3], [0; 4]);
+    for i in (1..bins).rev() {
+        acc = union(acc, i);
+        count = add(count, scratch.counts[i]);
+        scratch.cost[i] = half_areas(&acc) * as_f32(count);
+    }
+    // Left to right: plus the left side's, and whether both sides hold primitives.
+    let (mut acc, mut count) = ([Aabb3A::EMPTY; 3], [0; 4]);
+    for i in 1..bins {
+        acc = union(acc, i - 1);
+        count = add(count, scratch.counts[i - 1]);
+        scratch.valid[i] = both_sides_hold(count, n as i32) & active.bitmask();
+        scratch.cost[i] = half_areas(&acc) * as_f32(count) + scratch.cost[i];
+    }
+    let mut best: Option<(usize, usize, f32)> = None;
+    for axis in 0..3 {
         for i in 1..bins {
-            acc = acc.union(&boxes[i - 1]);
-            count += counts[i - 1] as usize;
-            if count == 0 || count == n {
-                continue;
-            }
-            let cost = acc.half_area() * count as f32 + scratch.right_cost[i];
-            if best.is_none_or(|b| cost < b.0) {
-                best = Some((cost, axis, i, acc, scratch.right[i]));
+            let cost = scratch.cost[i][axis];
+            if scratch.valid[i] & (1 << axis) != 0 && best.is_none_or(|b| cost < b.2) {
+                best = Some((axis, i, cost));
             }
         }
     }
-    best.map(|(cost, axis, bin, left, right)| ObjectSplit {
-        cost,
-        axis,
-        bin,
-        cmin: cbounds.min[axis],
-        scale: scale[axis],
-        left,
-        right,
-    })
+    best
+}
+
+/// Per-axis counts added lane by lane (one vector add).
+#[inline(always)]
+fn add(a: [i32; 4], b: [i32; 4]) -> [i32; 4] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]]
+}
+
+/// Per-axis counts as f32 (one vector conversion; `count as f32` of each).
+#[inline(always)]
+fn as_f32(c: [i32; 4]) -> Vec4 {
+    Vec4::from_array(c.map(|c| c as f32))
+}
+
+/// Bit `axis` set where `left` of the `n` primitives go left and some go
+/// right, from all-ones lane masks (two vector compares and their sign bits).
+#[inline(always)]
+fn both_sides_hold(left: [i32; 4], n: i32) -> u32 {
+    let lanes = left.map(|c| f32::from_bits(-((c != 0 && c != n) as i32) as u32));
+    Vec4::from_array(lanes).is_negative_bitmask()
+}
+
+/// `half_area` of three non-empty boxes, one per lane (the fourth unused):
+/// the same operations in the same order, on the transposed extents.
+#[inline(always)]
+fn half_areas(b: &[Aabb3A; 3]) -> Vec4 {
+    let extent = |b: &Aabb3A| {
+        let d = b.max - b.min;
+        Vec4::new(d.x, d.y, d.z, 0.0)
+    };
+    let t = Mat4::from_cols(extent(&b[0]), extent(&b[1]), extent(&b[2]), Vec4::ZERO).transpose();
+    let (x, y, z) = (t.x_axis, t.y_axis, t.z_axis);
+    x * y + y * z + z * x
 }
 
 #[inline]
@@ -622,10 +674,108 @@ mod tests {
                 assert_eq!(split.goes_left(c), scalar < split.bin, "spread {spread} centroid {c}");
             }
             for axis in 0..3 {
-                let mut counts = [0u32; MAX_BINS];
+                let mut counts = [0; MAX_BINS];
                 let scale = if cb.max[axis] > cb.min[axis] { bins as f32 / (cb.max[axis] - cb.min[axis]) } else { 0.0 };
                 b.iter().for_each(|p| counts[bin_of(p.center()[axis], cb.min[axis], scale, bins)] += 1);
-                assert_eq!(scratch.counts[axis][..bins], counts[..bins], "spread {spread} axis {axis}");
+                let binned: Vec<i32> = scratch.counts[..bins].iter().map(|c| c[axis]).collect();
+                assert_eq!(binned, counts[..bins], "spread {spread} axis {axis}");
+            }
+        }
+    }
+
+    type SplitBits = (u32, usize, usize, u32, u32, [[u32; 3]; 4]);
+
+    /// Everything a split decides, as bits.
+    fn split_bits(s: &ObjectSplit) -> SplitBits {
+        let (l, r) = (Aabb::from(s.left), Aabb::from(s.right));
+        (
+            s.cost.to_bits(),
+            s.axis,
+            s.bin,
+            s.cmin.to_bits(),
+            s.scale.to_bits(),
+            [l.min, l.max, r.min, r.max].map(|v| v.to_array().map(f32::to_bits)),
+        )
+    }
+
+    /// The sweep axis by axis in scalar arithmetic (this builder's before
+    /// the three-axis sweep): what `binned_split` must choose, bit for bit.
+    fn scalar_split(prims: &[Aabb3A], cb: &Aabb3A, bins: usize) -> Option<SplitBits> {
+        let (scale, active) = bin_scales(cb, bins);
+        let mut best: Option<(f32, usize, usize, Aabb3A, Aabb3A)> = None;
+        for axis in (0..3).filter(|&a| active.test(a)) {
+            let mut boxes = [Aabb3A::EMPTY; MAX_BINS];
+            let mut counts = [0usize; MAX_BINS];
+            for p in prims {
+                let k = bin_of(p.center()[axis], cb.min[axis], scale[axis], bins);
+                boxes[k] = boxes[k].union(p);
+                counts[k] += 1;
+            }
+            let (mut right, mut right_cost) = ([Aabb3A::EMPTY; MAX_BINS], [0.0f32; MAX_BINS]);
+            let (mut acc, mut count) = (Aabb3A::EMPTY, 0);
+            for i in (1..bins).rev() {
+                acc = acc.union(&boxes[i]);
+                count += counts[i];
+                right[i] = acc;
+                right_cost[i] = acc.half_area() * count as f32;
+            }
+            let (mut acc, mut count) = (Aabb3A::EMPTY, 0);
+            for i in 1..bins {
+                acc = acc.union(&boxes[i - 1]);
+                count += counts[i - 1];
+                if count == 0 || count == prims.len() {
+                    continue;
+                }
+                let cost = acc.half_area() * count as f32 + right_cost[i];
+                if best.is_none_or(|b| cost < b.0) {
+                    best = Some((cost, axis, i, acc, right[i]));
+                }
+            }
+        }
+        best.map(|(cost, axis, bin, left, right)| {
+            split_bits(&ObjectSplit { cost, axis, bin, cmin: cb.min[axis], scale: scale[axis], left, right })
+        })
+    }
+
+    #[test]
+    fn three_axis_sweep_chooses_as_the_scalar_sweep() {
+        // Random boxes; duplicated ones (equal costs: the first boundary must
+        // win); centres on a coarse grid (many ties across axes); a flat
+        // axis; and extents that overflow the area to infinity or NaN.
+        let mut cases: Vec<Vec<Aabb3A>> = Vec::new();
+        for (k, n) in [3usize, 4, 7, 19, 64, 333, 2000].into_iter().enumerate() {
+            let b: Vec<Aabb3A> = boxes(n, 17 + k as u64).iter().map(Aabb3A::from).collect();
+            cases.push(b.clone());
+            cases.push(b.iter().flat_map(|p| [*p, *p]).collect());
+            cases.push(
+                b.iter()
+                    .map(|p| {
+                        let c = (p.center() / 25.0).round() * 25.0;
+                        Aabb3A { min: c - 1.0, max: c + 1.0 }
+                    })
+                    .collect(),
+            );
+            cases.push(b.iter().map(|p| Aabb3A { min: p.min.with_x(5.0), max: p.max.with_x(5.0) }).collect());
+            cases.push(
+                b.iter()
+                    .enumerate()
+                    .map(|(i, p)| {
+                        if i % 3 == 0 {
+                            Aabb3A { min: p.min.with_x(-3e38).with_y(1.0), max: p.max.with_x(3e38).with_y(1.0) }
+                        } else {
+                            *p
+                        }
+                    })
+                    .collect(),
+            );
+        }
+        let mut scratch = Bins::new();
+        for (c, prims) in cases.iter().enumerate() {
+            let mut cb = Aabb3A::EMPTY;
+            prims.iter().for_each(|p| cb.grow(p.center()));
+            for bins in [2, 4, 5, 9, 16, 32] {
+                let fast = binned_split(&mut scratch, prims.len(), |i| prims[i], &cb, bins);
+                assert_eq!(fast.as_ref().map(split_bits), scalar_split(prims, &cb, bins), "case {c}, {bins} bins");
             }
         }
     }
@@ -648,18 +798,7 @@ mod tests {
             for bins in [2, 4, 9, 16] {
                 let fast = two_split(pair[0], pair[1], &cb, bins);
                 let binned = binned_split(&mut Bins::new(), 2, |i| pair[i], &cb, bins);
-                let key = |s: &ObjectSplit| {
-                    let (l, r) = (Aabb::from(s.left), Aabb::from(s.right));
-                    (
-                        s.cost.to_bits(),
-                        s.axis,
-                        s.bin,
-                        s.cmin.to_bits(),
-                        s.scale.to_bits(),
-                        [l.min, l.max, r.min, r.max].map(|v| v.to_array().map(f32::to_bits)),
-                    )
-                };
-                assert_eq!(fast.as_ref().map(key), binned.as_ref().map(key), "pair {k}, {bins} bins");
+                assert_eq!(fast.as_ref().map(split_bits), binned.as_ref().map(split_bits), "pair {k}, {bins} bins");
             }
         }
     }
