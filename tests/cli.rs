@@ -567,6 +567,14 @@ fn bench_takes_a_camera_a_light_and_the_diffuse_kind() {
     assert!(kinds.contains(&"diffuse") && kinds.contains(&"shadow") && !kinds.contains(&"primary"), "{kinds:?}");
     assert!(ms.iter().all(|m| m["rays"].as_u64().unwrap() > 0 && m["mrays_per_s"].as_f64().unwrap() > 0.0));
     assert!(report["machine"]["cpu"].is_string() && report["machine"]["simd"].is_string());
+    // `single`'s work per ray, per kind (and builder): every ray enters the root, and some reach triangles.
+    let work = report["work"].as_array().unwrap();
+    let kinds: Vec<&str> = work.iter().map(|w| w["kind"].as_str().unwrap()).collect();
+    assert!(kinds.contains(&"shadow") && kinds.contains(&"diffuse") && kinds.len().is_multiple_of(2), "{work:?}");
+    for w in work {
+        assert!(w["nodes_per_ray"].as_f64().unwrap() >= 1.0 && w["triangles_per_ray"].as_f64().unwrap() > 0.0, "{w}");
+    }
+    assert!(stdout.contains("work per ray (single): shadow "), "{stdout}");
 
     // The light moves the shadow rays: one point light, one ray per lit hit at most.
     let elsewhere = raypack(&[

@@ -568,6 +568,51 @@ pub struct Report {
     pub agreement: Vec<Agreement>,
     pub builds: Vec<BuildTime>,
     pub trees: Vec<TreeReport>,
+    pub work: Vec<Work>,
+}
+
+/// What `single` does per ray of one set: the traversal's work counters
+/// (`RayCost`), for saying where the time goes.
+#[derive(Clone, Debug, Serialize)]
+pub struct Work {
+    pub scene: String,
+    pub camera: String,
+    pub kind: &'static str,
+    pub rays: usize,
+    /// Wide nodes tested (one SIMD test of up to eight child boxes each), TLAS and BLAS.
+    pub nodes_per_ray: f64,
+    /// Triangles tested (in groups of up to eight lanes).
+    pub triangles_per_ray: f64,
+}
+
+impl Work {
+    /// Counts `single`'s work on every ray of `b` (untimed).
+    pub fn count(scene: &str, camera: &str, world: &World, b: &Batches) -> Work {
+        let mut costs = vec![crate::accel::RayCost::default(); b.len()];
+        let hint = Variant::new(Mode::Single).hint(b.kind, 0);
+        let mut answer = b.fresh();
+        match &mut answer {
+            Answer::Closest(h) => world.accel.closest(Mode::Single, &hint, &b.rays, h, Some(&mut costs)),
+            Answer::Occluded(o) => world.accel.occluded(Mode::Single, &hint, &b.rays, o, Some(&mut costs)),
+        }
+        let per_ray = |f: fn(&crate::accel::RayCost) -> u32| {
+            costs.iter().map(|c| f(c) as f64).sum::<f64>() / b.len().max(1) as f64
+        };
+        Work {
+            scene: scene.into(),
+            camera: camera.into(),
+            kind: b.kind.name(),
+            rays: b.len(),
+            nodes_per_ray: per_ray(|c| c.nodes),
+            triangles_per_ray: per_ray(|c| c.triangles),
+        }
+    }
+}
+
+impl std::fmt::Display for Work {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {:.1} nodes {:.1} triangles", self.kind, self.nodes_per_ray, self.triangles_per_ray)
+    }
 }
 
 /// (key, value) pairs as a JSON object, in order.

@@ -343,6 +343,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 let sets = bench::record(&world, camera, &cfg);
                 let counts: Vec<String> = sets.iter().map(|b| format!("{} {}", b.kind.name(), b.len())).collect();
                 println!("{name} camera {cam_name} \"{}\": {}", camera.name, counts.join(", "));
+                let work: Vec<_> = sets.iter().map(|b| bench::Work::count(&name, cam_name, &world, b)).collect();
+                let line: Vec<String> = work.iter().map(ToString::to_string).collect();
+                println!("  work per ray (single): {}", line.join(", "));
+                all.work.extend(work);
                 let r = bench::run(&name, cam_name, &world, &sets, &cfg, rival.as_deref(), |m| {
                     println!(
                         "  {:<10} {:<28} {} thr {:>8.2} ms {:>7.2} Mrays/s  x{:.2}{}",
