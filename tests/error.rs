@@ -187,8 +187,14 @@ fn the_report_of_a_tiny_scene_has_every_field_and_a_front() {
     let camera = world.scene.cameras[0].clone();
     let dir = std::env::temp_dir().join(format!("raypack-error-report-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let opts =
-        ErrorOptions { width: 24, height: 16, reference_samples: 8, passes: 1, geometry_rays: 100, cancel: None };
+    let opts = ErrorOptions {
+        width: 24,
+        height: 16,
+        reference_samples: 8,
+        passes: 1,
+        geometry_rays: 100,
+        ..Default::default()
+    };
     let mut stages = Vec::new();
     let report = error::sweep(&mut world, &camera, "0", &opts, &dir, &mut |s: &str, _, _| {
         if !stages.iter().any(|x| x == s) {

@@ -16,10 +16,10 @@ use super::sweep::SweepStatus;
 pub fn sweep_control(ui: &mut Ui, running: Option<&SweepStatus>, key: &str, commands: &mut Vec<Command>) {
     match running {
         None => {
-            let q = ErrorOptions::quick();
+            let q = ErrorOptions::quick(Default::default());
             let hint = format!(
-                "bench --error of this camera and scene at {}x{}, {} reference samples per pixel, {} timed pass, \
-                 in the background (the report replaces the one shown)",
+                "bench --error of this camera, scene and these settings at {}x{}, {} reference samples per pixel, \
+                 {} timed pass, in the background (the report replaces the one shown)",
                 q.width, q.height, q.reference_samples, q.passes
             );
             if ui.button(format!("Quick sweep of this view ({key})")).on_hover_text(hint).clicked() {

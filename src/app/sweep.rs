@@ -144,6 +144,7 @@ pub fn default_dir() -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use raypack::render::{DebugView, RenderSettings};
     use raypack::scene::procedural::default_scene;
 
     /// Polls until the sweep is over (or `limit` passes).
@@ -159,7 +160,8 @@ mod tests {
     }
 
     fn tiny() -> ErrorOptions {
-        ErrorOptions { width: 24, height: 16, reference_samples: 2, passes: 1, geometry_rays: 40, cancel: None }
+        let quick = ErrorOptions::quick(RenderSettings::default());
+        ErrorOptions { width: 24, height: 16, reference_samples: 2, passes: 1, geometry_rays: 40, ..quick }
     }
 
     #[test]
@@ -173,7 +175,12 @@ mod tests {
         let wake: Arc<dyn Fn() + Send + Sync> = Arc::new(move || {
             counter.fetch_add(1, Ordering::Relaxed);
         });
-        let mut sweep = QuickSweep::start(scene, BuildSettings::default(), camera, tiny(), dir.clone(), wake);
+        // The viewer's settings as they are (here: depth 2, shadows off, a
+        // debug view that the sweep must not measure) are where it starts.
+        let base =
+            RenderSettings { max_depth: 2, shadows: false, debug_view: DebugView::Normals, ..Default::default() };
+        let opts = ErrorOptions { base: base.clone(), ..tiny() };
+        let mut sweep = QuickSweep::start(scene, BuildSettings::default(), camera, opts, dir.clone(), wake);
         let Outcome::Report(report) = wait(&mut sweep, Duration::from_secs(300)) else {
             panic!("the sweep did not report")
         };
@@ -184,8 +191,14 @@ mod tests {
         assert!(!report.front.is_empty() && report.equal_time.len() == 2);
         assert_eq!(report.bench_rays.len(), 4);
         assert_eq!(report.bench_rays_exact.len(), 4);
-        let swept = error::configs(&Default::default(), &BuildSettings::default(), 1.0);
+        let swept = error::configs(&base, &BuildSettings::default(), 1.0);
         assert!(report.configs.len() >= swept.len());
+        let default = &report.configs[0];
+        assert_eq!(default.name, "default");
+        assert_eq!((default.settings.max_depth, default.settings.shadows), (2, false));
+        assert_eq!(default.settings.debug_view, DebugView::default(), "the sweep shades");
+        let names: Vec<&str> = report.configs.iter().map(|c| c.name.as_str()).collect();
+        assert!(names.contains(&"with shadows") && !names.contains(&"no shadows") && !names.contains(&"depth 2"));
         for c in &report.configs {
             assert!(c.frame_ms > 0.0 && c.trace_ms >= 0.0 && c.flip_mean >= 0.0, "{}", c.name);
             assert!(c.flip_p95 <= c.flip_p99, "{}", c.name);

@@ -852,7 +852,8 @@ impl App {
     }
 
     /// Starts a quick `bench --error` sweep of the scene as shown (its
-    /// lights as set) from the camera as it is, unless one runs already.
+    /// lights as set) from the camera and the render settings as they are,
+    /// unless one runs already.
     fn start_sweep(&mut self) {
         if self.sweep.is_some() {
             return;
@@ -860,7 +861,7 @@ impl App {
         let scene = self.current.world.scene.clone();
         let dir = sweep::default_dir();
         log::info!("quick sweep of the view: {} into {}", scene.name, dir.display());
-        let opts = ErrorOptions::quick();
+        let opts = ErrorOptions::quick(self.controls.render.clone());
         let camera = self.fly.camera().clone();
         let build = self.current.world.accel.settings;
         self.sweep = Some(QuickSweep::start(scene, build, camera, opts, dir, self.wake.clone()));

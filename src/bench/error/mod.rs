@@ -52,6 +52,10 @@ pub struct ErrorOptions {
     /// Rays per kind compared with the reference per configuration (every
     /// n-th ray of the set).
     pub geometry_rays: usize,
+    /// The settings the sweep starts from (its `default` configuration) and
+    /// varies one knob at a time; its size is `width` x `height`, and
+    /// jitter and debug views are off (the reference shades).
+    pub base: RenderSettings,
     /// Set to stop the sweep: it then ends with [`Cancelled`] at its next
     /// step (a configuration's image, timing pass or measure; the
     /// reference image once it is done).
@@ -60,15 +64,24 @@ pub struct ErrorOptions {
 
 impl Default for ErrorOptions {
     fn default() -> Self {
-        ErrorOptions { width: 480, height: 270, reference_samples: 64, passes: 3, geometry_rays: 2000, cancel: None }
+        ErrorOptions {
+            width: 480,
+            height: 270,
+            reference_samples: 64,
+            passes: 3,
+            geometry_rays: 2000,
+            base: RenderSettings::default(),
+            cancel: None,
+        }
     }
 }
 
 impl ErrorOptions {
     /// The viewer's quick sweep: 160x90, 4 reference samples per pixel, one
-    /// timed pass, 200 rays per kind against the f64 reference.
-    pub fn quick() -> ErrorOptions {
-        ErrorOptions { width: 160, height: 90, reference_samples: 4, passes: 1, geometry_rays: 200, cancel: None }
+    /// timed pass, 200 rays per kind against the f64 reference, from `base`
+    /// (the viewer's settings).
+    pub fn quick(base: RenderSettings) -> ErrorOptions {
+        ErrorOptions { width: 160, height: 90, reference_samples: 4, passes: 1, geometry_rays: 200, base, cancel: None }
     }
 
     /// Err([`Cancelled`]) once `cancel` is set.
@@ -156,19 +169,32 @@ pub fn configs(base: &RenderSettings, build: &BuildSettings, diag: f32) -> Vec<C
     for samples in [4u32, 16] {
         out.push(Config { samples, ..Config::new(format!("{samples} samples"), "samples", base.clone()) });
     }
-    out.push(Config::new("no shadows", "shadows", RenderSettings { shadows: false, ..base.clone() }));
-    out.push(Config::new("no reflections", "reflections", RenderSettings { reflections: false, ..base.clone() }));
-    out.push(Config::new("no refractions", "refractions", RenderSettings { refractions: false, ..base.clone() }));
+    // On/off knobs: the one not already set in `base` (the viewer's may be off).
+    for knob in ["shadows", "reflections", "refractions"] {
+        let mut s = base.clone();
+        let on = match knob {
+            "shadows" => &mut s.shadows,
+            "reflections" => &mut s.reflections,
+            _ => &mut s.refractions,
+        };
+        *on = !*on;
+        let name = format!("{} {knob}", if *on { "with" } else { "no" });
+        out.push(Config::new(name, knob, s));
+    }
     for (name, eps) in [("offset 1e-4", 1e-4), ("offset 1e-3 scene", 1e-3 * diag)] {
         let s = RenderSettings { spawn_offset: SpawnOffset::Fixed(eps), ..base.clone() };
         out.push(Config::new(name, "secondary-ray offset", s));
     }
-    out.push(Config {
-        no_skip: true,
-        ..Config::new("no skip", "no-skip (debug)", RenderSettings { no_skip: true, ..base.clone() })
-    });
+    if !base.no_skip {
+        out.push(Config {
+            no_skip: true,
+            ..Config::new("no skip", "no-skip (debug)", RenderSettings { no_skip: true, ..base.clone() })
+        });
+    }
     // Exact mode: same image but where f32 rounding decided a hit; its cost.
-    out.push(Config::new("exact", "exact mode", RenderSettings { exact: true, ..base.clone() }));
+    if !base.exact {
+        out.push(Config::new("exact", "exact mode", RenderSettings { exact: true, ..base.clone() }));
+    }
     // The builders: the same hits (every BVH is exact), other times.
     for builder in Builder::ALL.into_iter().filter(|&b| b != build.builder) {
         let c = Config::new(format!("builder {}", builder.name()), "BLAS builder", base.clone());
@@ -347,7 +373,13 @@ pub fn sweep(
     progress: Progress,
 ) -> Result<ErrorReport> {
     std::fs::create_dir_all(dir.join("maps")).with_context(|| format!("cannot create {}", dir.display()))?;
-    let base = RenderSettings { width: opts.width, height: opts.height, ..RenderSettings::default() };
+    let base = RenderSettings {
+        width: opts.width,
+        height: opts.height,
+        jitter: [0.0, 0.0],
+        debug_view: Default::default(),
+        ..opts.base.clone()
+    };
     let b = world.scene.bounds();
     let diag = if b.is_empty() { 1.0 } else { b.diagonal().length() };
     let configs = configs(&base, &world.accel.settings, diag);
