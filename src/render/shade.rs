@@ -1,6 +1,8 @@
 //! Surface evaluation at a hit, the Whitted shading terms, and the
 //! self-intersection-free origin offset for secondary rays.
 
+use std::sync::LazyLock;
+
 use glam::{DMat3, DVec3, Vec2, Vec3, Vec3A, Vec4};
 
 use crate::accel::triangle::T_ERROR;
@@ -100,8 +102,7 @@ pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surfa
         mesh.colors[tri[0]] * w + mesh.colors[tri[1]] * u + mesh.colors[tri[2]] * v
     };
     let material = mesh.triangle_materials.get(prim).copied().unwrap_or(0);
-    let fallback = Material::default();
-    let m = scene.materials.get(material as usize).unwrap_or(&fallback);
+    let m = material_or_default(scene, material);
     let textured =
         m.base_color_texture.is_some() || m.metallic_roughness_texture.is_some() || m.emissive_texture.is_some();
     let uv_lod = if textured && cone.spread + cone.width > 0.0 && !mesh.uvs.is_empty() {
@@ -146,6 +147,13 @@ pub fn surface_in_cone(world: &World, ray: &Ray, hit: &Hit, cone: Cone) -> Surfa
         material,
         uv_lod,
     }
+}
+
+/// Material `index` of the scene, or the default material for an index
+/// without one (made once: its name would be an allocation per hit).
+fn material_or_default(scene: &Scene, index: u32) -> &Material {
+    static DEFAULT: LazyLock<Material> = LazyLock::new(Material::default);
+    scene.materials.get(index as usize).unwrap_or(&DEFAULT)
 }
 
 /// A material's texture slot and the texture it names, if both exist.
