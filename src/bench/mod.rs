@@ -33,7 +33,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::accel::traverse::TraceHint;
-use crate::accel::{Accel, Hit, Ray};
+use crate::accel::{Accel, Hit, Ray, RayCost};
 use crate::render::tiles::{record_rays, RaySet};
 use crate::render::{Mode, RayKind, RayOrder, RayQueries, RenderSettings, World};
 use crate::scene::{AlphaMode, Camera, Scene};
@@ -588,16 +588,14 @@ pub struct Work {
 impl Work {
     /// Counts `single`'s work on every ray of `b` (untimed).
     pub fn count(scene: &str, camera: &str, world: &World, b: &Batches) -> Work {
-        let mut costs = vec![crate::accel::RayCost::default(); b.len()];
+        let mut costs = vec![RayCost::default(); b.len()];
         let hint = Variant::new(Mode::Single).hint(b.kind, 0);
         let mut answer = b.fresh();
         match &mut answer {
             Answer::Closest(h) => world.accel.closest(Mode::Single, &hint, &b.rays, h, Some(&mut costs)),
             Answer::Occluded(o) => world.accel.occluded(Mode::Single, &hint, &b.rays, o, Some(&mut costs)),
         }
-        let per_ray = |f: fn(&crate::accel::RayCost) -> u32| {
-            costs.iter().map(|c| f(c) as f64).sum::<f64>() / b.len().max(1) as f64
-        };
+        let per_ray = |f: fn(&RayCost) -> u32| costs.iter().map(|c| f(c) as f64).sum::<f64>() / b.len().max(1) as f64;
         Work {
             scene: scene.into(),
             camera: camera.into(),
