@@ -262,7 +262,10 @@ fn split<'a, T>(out: &'a mut [T], b: &Batches) -> Vec<&'a mut [T]> {
 /// One pass over all batches on the current rayon pool; returns the time
 /// spent tracing (wall).
 /// Exact variants trace through `World::exact` (its f64 geometry is built
-/// by the first, untimed, pass).
+/// by the first, untimed, pass). Never inlined: a profiler counts exactly
+/// the traced passes by toggling on this function (BENCHMARKS.md, "Where
+/// the instructions go against Embree").
+#[inline(never)]
 fn pass(world: &World, rival: Option<&dyn Rival>, t: Tracer, b: &Batches, answer: &mut Answer) -> f64 {
     let exact = matches!(t, Tracer::Raypack(v) if v.exact).then(|| world.exact());
     let queries: &dyn RayQueries = match &exact {
