@@ -24,10 +24,10 @@
 //! so the answer does not depend on which rays a traversal mode happened to
 //! flag: every mode gives the same hits, bit for bit, as without exact mode.
 
-use std::cell::{Cell, OnceCell, RefCell};
+use std::cell::{Cell, RefCell};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use glam::{Affine3A, Vec3};
+use glam::Vec3;
 
 use crate::accel::tlas::AccelInstance;
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, Mode, TraceHint};
@@ -90,7 +90,7 @@ impl<'a> Exact<'a> {
     /// Closest hits of a batch: the f64 reference's hit, with the f32 test's
     /// t, u, v for that triangle.
     pub fn closest(&self, mode: Mode, hint: &TraceHint, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
-        let hint = TraceHint { exact: true, ..*hint };
+        let hint = exact_hint(hint, costs.is_some());
         with_costs(rays.len(), costs, |c| {
             drain_fallbacks();
             trace_closest_hinted(self.accel, mode, &hint, rays, hits, Some(c));
@@ -109,7 +109,7 @@ impl<'a> Exact<'a> {
         occluded: &mut [bool],
         costs: Option<&mut [RayCost]>,
     ) {
-        let hint = TraceHint { exact: true, ..*hint };
+        let hint = exact_hint(hint, costs.is_some());
         with_costs(rays.len(), costs, |c| {
             drain_fallbacks();
             trace_occluded_hinted(self.accel, mode, &hint, rays, occluded, Some(c));
@@ -152,26 +152,24 @@ impl<'a> Exact<'a> {
 
 /// The space a traversal's rays are in, as exact mode settles its doubtful
 /// triangle tests there: the world (the default; or an identity instance),
-/// or an instance's object space, mapped as the f64 reference maps it
-/// ([`ObjectMap`], made at the first doubt of the instance visit).
-#[derive(Default)]
-pub struct Space {
-    transform: Option<Affine3A>,
-    map: OnceCell<Option<ObjectMap>>,
+/// or an instance's object space, mapped as the f64 reference maps it (the
+/// instance's [`ObjectMap`], made with the instance: `AccelInstance::exact_map`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Space {
+    #[default]
+    World,
+    Object(ObjectMap),
+    /// An instance the reference leaves out (a transform it cannot invert).
+    Unmapped,
 }
 
 impl Space {
     /// The object space of `inst` (world space for the identity).
     pub fn of(inst: &AccelInstance) -> Space {
-        Space { transform: (!inst.identity).then_some(inst.object_to_world), map: OnceCell::new() }
-    }
-
-    /// Moves to the object space of `inst`, keeping the map made already
-    /// when the transform is the same (a packet filled group by group).
-    pub fn enter(&mut self, inst: &AccelInstance) {
-        let transform = (!inst.identity).then_some(inst.object_to_world);
-        if transform != self.transform {
-            *self = Space { transform, map: OnceCell::new() };
+        match inst.exact_map {
+            _ if inst.identity => Space::World,
+            Some(map) => Space::Object(map),
+            None => Space::Unmapped,
         }
     }
 
@@ -180,9 +178,10 @@ impl Space {
     /// ray's input error; None when the reference leaves the instance out.
     fn ray(&self, world: &Ray) -> Option<(Ray64, InputError)> {
         let r = widen_ray(world);
-        match &self.transform {
-            None => Some((r, InputError::default())),
-            Some(m) => self.map.get_or_init(|| ObjectMap::new(m)).map(|map| map.to_object(&r)),
+        match self {
+            Space::World => Some((r, InputError::default())),
+            Space::Object(map) => Some(map.to_object(&r)),
+            Space::Unmapped => None,
         }
     }
 }
@@ -333,6 +332,12 @@ pub fn note(why: Fallback) {
 /// This thread's fallback counts since the last call.
 fn drain_fallbacks() -> [u64; 4] {
     FALLBACKS.with(|f| f.replace([0; 4]))
+}
+
+/// The traversal's hint in exact mode: work is counted only when the
+/// caller asked for costs (else they are exact mode's own, for the flags).
+fn exact_hint(hint: &TraceHint, costs_asked: bool) -> TraceHint {
+    TraceHint { exact: true, count_work: hint.count_work && costs_asked, ..*hint }
 }
 
 /// Calls `f` with per-ray costs: the caller's, or a scratch buffer.

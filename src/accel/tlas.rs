@@ -15,6 +15,7 @@ use super::ray::Ray;
 use super::wide::Bvh8;
 use crate::geom::numerics::gamma64;
 use crate::geom::Aabb;
+use crate::reference::ObjectMap;
 
 /// An instance as the traversal sees it.
 #[derive(Clone, Debug)]
@@ -38,6 +39,11 @@ pub struct AccelInstance {
     /// an object-space ray origin's error scales with (`EdgeError::object`).
     pub inverse_norm: f32,
     pub inverse_shift: f32,
+    /// How the f64 reference maps world rays into this instance's object
+    /// space (None: it leaves the instance out). Exact mode settles its
+    /// doubtful triangle tests through it (`exact::Space`); made here once,
+    /// not at every instance visit.
+    pub exact_map: Option<ObjectMap>,
 }
 
 impl AccelInstance {
@@ -64,6 +70,7 @@ impl AccelInstance {
             depth_scale,
             inverse_norm,
             inverse_shift,
+            exact_map: ObjectMap::new(&object_to_world),
         }
     }
 

@@ -144,7 +144,7 @@ impl Variant {
             packet_size: self.packet_size,
             ray_order: self.ray_order,
             simd: self.simd,
-            exact: false,
+            ..TraceHint::default()
         }
     }
 }

@@ -21,7 +21,7 @@ use super::super::ray::Ray;
 use super::super::tlas::AccelInstance;
 use super::super::triangle::{EdgeError, RayPre, T_DOUBT};
 use super::{alpha_passes_doubting, pad_up, SLAB_PAD};
-use crate::accel::Accel;
+use crate::accel::{Accel, RayCost};
 use crate::exact::{settles, ClosestHit, Doubted, Space};
 use crate::simd::{Float, Mask, Simd};
 
@@ -231,7 +231,7 @@ impl Soa {
         }
         self.resize_world_rays();
         if self.exact {
-            self.space.enter(inst);
+            self.space = Space::of(inst);
         }
         let m = &inst.world_to_object;
         let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
@@ -266,7 +266,7 @@ impl Soa {
         self.resize(n, S::LANES);
         self.resize_world_rays();
         if self.exact {
-            self.space.enter(inst);
+            self.space = Space::of(inst);
         }
         let m = &inst.world_to_object;
         let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
@@ -459,6 +459,13 @@ impl Hits {
             self.nodes.resize(cap, 0);
             self.tris.resize(cap, 0);
         }
+    }
+
+    /// Lane `i`'s work (when tracked) and exact mode's flag.
+    #[inline(always)]
+    pub fn cost(&self, i: usize) -> RayCost {
+        let (nodes, triangles) = if self.track { (self.nodes[i], self.tris[i]) } else { (0, 0) };
+        RayCost { nodes, triangles, uncertain: self.uncertain[i] }
     }
 
     /// Counts one node visit for every lane set in `bits` of group `g`.

@@ -168,6 +168,11 @@ pub struct TraceHint {
     /// could have decided (`RayCost::uncertain`, in the costs when asked
     /// for); the hits are the same. `crate::exact` re-evaluates those rays.
     pub exact: bool,
+    /// With costs asked for: count each ray's work too (`RayCost::nodes`,
+    /// `triangles`; without, the packet modes leave them 0). Exact mode asks
+    /// for costs for their `uncertain` flags alone, and the packet modes'
+    /// per-lane counting at every node is not free.
+    pub count_work: bool,
 }
 
 impl Default for TraceHint {
@@ -179,6 +184,7 @@ impl Default for TraceHint {
             ray_order: RayOrder::default(),
             simd: None,
             exact: false,
+            count_work: true,
         }
     }
 }
@@ -408,5 +414,44 @@ mod tests {
         let shared: Vec<Ray> =
             fan(90.0, f32::INFINITY).into_iter().map(|r| Ray::new(Vec3::ONE, r.dir, 0.0, r.tmax)).collect();
         assert_eq!(auto_mode(&hint(None), &shared).0, Mode::Ranged);
+    }
+
+    /// Without `count_work` the packet modes leave the work counts 0 and
+    /// report the same hits and exact-mode flags as with them.
+    #[test]
+    fn work_is_counted_only_when_asked_for() {
+        use crate::accel::BuildSettings;
+        use crate::scene::procedural::default_scene;
+        let scene = default_scene();
+        let accel = Accel::build(&scene, &BuildSettings::default());
+        let cam = &scene.cameras[0];
+        let rays: Vec<Ray> = (0..1024)
+            .map(|i| {
+                let (x, y) = ((i % 32) as f32 / 31.0 * 2.0 - 1.0, (i / 32) as f32 / 31.0 * 2.0 - 1.0);
+                Ray::new(cam.position, cam.ray_direction(x, y, 16.0 / 9.0), 0.0, f32::INFINITY)
+            })
+            .collect();
+        for mode in [Mode::Packet4, Mode::Ranged, Mode::Partition] {
+            let run = |count_work: bool| {
+                let hint = TraceHint { exact: true, count_work, ..TraceHint::default() }.tile(32);
+                let mut hits = vec![Hit::MISS; rays.len()];
+                let mut costs = vec![RayCost::default(); rays.len()];
+                trace_closest_hinted(&accel, mode, &hint, &rays, &mut hits, Some(&mut costs));
+                let mut occluded = vec![false; rays.len()];
+                let mut occ_costs = vec![RayCost::default(); rays.len()];
+                trace_occluded_hinted(&accel, mode, &hint, &rays, &mut occluded, Some(&mut occ_costs));
+                (hits, occluded, costs, occ_costs)
+            };
+            let (counted, uncounted) = (run(true), run(false));
+            assert!(counted.0.iter().filter(|h| h.is_hit()).count() > 500, "{mode:?}: enough hits");
+            assert_eq!(counted.0, uncounted.0, "{mode:?}: hits");
+            assert_eq!(counted.1, uncounted.1, "{mode:?}: occlusion");
+            for (with, without) in [(&counted.2, &uncounted.2), (&counted.3, &uncounted.3)] {
+                assert!(with.iter().map(|c| c.nodes).sum::<u32>() > 0, "{mode:?}: nodes counted");
+                assert!(without.iter().all(|c| c.nodes == 0 && c.triangles == 0), "{mode:?}: nothing counted");
+                let flags = |c: &[RayCost]| c.iter().map(|c| c.uncertain).collect::<Vec<_>>();
+                assert_eq!(flags(with), flags(without), "{mode:?}: exact mode's flags");
+            }
+        }
     }
 }

@@ -57,7 +57,7 @@ fn level(hint: &TraceHint) -> Level {
 pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [Hit], costs: Option<&mut [RayCost]>) {
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
-        sc.hits.track = costs.is_some();
+        sc.hits.track = costs.is_some() && hint.count_work;
         sc.world.exact = hint.exact;
         dispatch(level(hint), Batch { accel, hint, rays, sc, occlusion: false });
         let h = &sc.hits;
@@ -73,7 +73,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
                 Hit::MISS
             };
             if let Some(c) = costs.as_deref_mut() {
-                c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
+                c[ri] = h.cost(lane);
             }
         }
     })
@@ -83,7 +83,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
 pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [bool], costs: Option<&mut [RayCost]>) {
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
-        sc.hits.track = costs.is_some();
+        sc.hits.track = costs.is_some() && hint.count_work;
         sc.world.exact = hint.exact;
         dispatch(level(hint), Batch { accel, hint, rays, sc, occlusion: true });
         let h = &sc.hits;
@@ -94,8 +94,7 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
             }
             out[ri as usize] = h.occluded[lane];
             if let Some(c) = costs.as_deref_mut() {
-                c[ri as usize] =
-                    RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
+                c[ri as usize] = h.cost(lane);
             }
         }
     })

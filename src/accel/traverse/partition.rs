@@ -56,7 +56,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
         let c = costs.as_deref_mut().map(|c| &mut c[k * MAX_BATCH..k * MAX_BATCH + r.len()]);
         SCRATCH.with(|sc| {
             let sc = &mut *sc.borrow_mut();
-            sc.hits.track = c.is_some();
+            sc.hits.track = c.is_some() && hint.count_work;
             sc.world.exact = hint.exact;
             dispatch(hint.level(), Batch { accel, rays: r, sc, occlusion: false });
             let h = &sc.hits;
@@ -69,7 +69,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
             }
             if let Some(c) = c {
                 for (i, c) in c.iter_mut().enumerate() {
-                    *c = RayCost { nodes: h.nodes[i], triangles: h.tris[i], uncertain: h.uncertain[i] };
+                    *c = h.cost(i);
                 }
             }
         });
@@ -83,14 +83,14 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
         let c = costs.as_deref_mut().map(|c| &mut c[k * MAX_BATCH..k * MAX_BATCH + r.len()]);
         SCRATCH.with(|sc| {
             let sc = &mut *sc.borrow_mut();
-            sc.hits.track = c.is_some();
+            sc.hits.track = c.is_some() && hint.count_work;
             sc.world.exact = hint.exact;
             dispatch(hint.level(), Batch { accel, rays: r, sc, occlusion: true });
             o.copy_from_slice(&sc.hits.occluded[..r.len()]);
             if let Some(c) = c {
                 for (i, c) in c.iter_mut().enumerate() {
                     let h = &sc.hits;
-                    *c = RayCost { nodes: h.nodes[i], triangles: h.tris[i], uncertain: h.uncertain[i] };
+                    *c = h.cost(i);
                 }
             }
         });

@@ -60,7 +60,7 @@ thread_local! {
 pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [Hit], costs: Option<&mut [RayCost]>) {
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
-        sc.hits.track = costs.is_some();
+        sc.hits.track = costs.is_some() && hint.count_work;
         sc.world.exact = hint.exact;
         sc.order.build(rays, hint, hint.packet_rays());
         let mut costs = costs;
@@ -77,7 +77,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
                     Hit::MISS
                 };
                 if let Some(c) = costs.as_deref_mut() {
-                    c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
+                    c[ri] = h.cost(lane);
                 }
             }
         }
@@ -88,7 +88,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
 pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [bool], costs: Option<&mut [RayCost]>) {
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
-        sc.hits.track = costs.is_some();
+        sc.hits.track = costs.is_some() && hint.count_work;
         sc.world.exact = hint.exact;
         sc.order.build(rays, hint, hint.packet_rays());
         let mut costs = costs;
@@ -101,7 +101,7 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
                 out[ri] = sc.hits.occluded[lane];
                 if let Some(c) = costs.as_deref_mut() {
                     let h = &sc.hits;
-                    c[ri] = RayCost { nodes: h.nodes[lane], triangles: h.tris[lane], uncertain: h.uncertain[lane] };
+                    c[ri] = h.cost(lane);
                 }
             }
         }

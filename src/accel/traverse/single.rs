@@ -303,7 +303,6 @@ fn walk_blas<S: Simd, const EXACT: bool>(
         blas,
         tri: TriRay::new(s, pre),
         world,
-        space: EXACT.then(|| Space::of(a)),
         tmax: pre.tmax,
         slack,
         inst,
@@ -375,11 +374,8 @@ struct Triangles<'a, S: Simd, const EXACT: bool> {
     accel: &'a Accel,
     blas: &'a Blas,
     tri: TriRay<S>,
-    /// The world-space ray.
+    /// The world-space ray (exact mode settles doubtful tests with it).
     world: &'a Ray,
-    /// Exact mode: where it settles doubtful tests in f64 on the spot (the
-    /// alpha test reports doubt too). Some exactly when `EXACT`.
-    space: Option<Space>,
     tmax: f32,
     slack: f32,
     inst: u32,
@@ -463,7 +459,8 @@ impl<S: Simd, const EXACT: bool> Triangles<'_, S, EXACT> {
     #[cold]
     #[inline(never)]
     fn unsettled(&self, g: usize, tmax: f32, hit: u32, t: &[f32; 16], doubt: u32) -> bool {
-        let Some(space) = &self.space else { return false };
+        // Made here, not per instance visit: most visits doubt nothing.
+        let space = Space::of(&self.accel.instances[self.inst as usize]);
         let h = &self.hit;
         let closest = (!self.any && h.is_hit()).then_some(ClosestHit {
             accel: self.accel,
@@ -481,7 +478,7 @@ impl<S: Simd, const EXACT: bool> Triangles<'_, S, EXACT> {
                 primitive: self.blas.primitive_ids[g + k],
                 f32_hit: (hit & (1 << k) != 0).then_some(t[k]),
             };
-            if !settles(space, self.world, tmax, &doubted, closest.as_ref()) {
+            if !settles(&space, self.world, tmax, &doubted, closest.as_ref()) {
                 return true;
             }
         }
