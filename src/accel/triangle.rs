@@ -90,6 +90,36 @@ pub struct EdgeError {
     pub abs: f32,
 }
 
+/// The terms of [`EdgeError::object`] for one (non-identity) instance:
+/// `rel`, and `abs` as a function of the world origin's largest magnitude
+/// (the packet kernels evaluate it lane by lane with the same operations).
+#[derive(Clone, Copy, Debug)]
+pub struct ObjectEdgeError {
+    pub rel: f32,
+    /// `k`: the relative error of the f32 inverse and applying it.
+    pub k: f32,
+    pub inverse_norm: f32,
+    pub inverse_shift: f32,
+}
+
+impl ObjectEdgeError {
+    pub fn of(inst: &AccelInstance) -> ObjectEdgeError {
+        let k = 2.0 * (inst.depth_scale + 3.0) * f32::EPSILON * 0.5;
+        ObjectEdgeError {
+            rel: EdgeError::WORLD.rel + 8.0 * k,
+            k,
+            inverse_norm: inst.inverse_norm,
+            inverse_shift: inst.inverse_shift,
+        }
+    }
+
+    /// `abs` for a world origin of largest magnitude `m`.
+    #[inline(always)]
+    pub fn abs(&self, m: f32) -> f32 {
+        16.0 * (self.k * (self.inverse_norm * m + self.inverse_shift))
+    }
+}
+
 /// Relative error of t an exact-mode test allows for its own rounding, in
 /// units of the deepest vertex depth (twice `T_ERROR`, as the f64 reference).
 pub const T_DOUBT: f32 = 2.0 * T_ERROR;
@@ -107,12 +137,11 @@ impl EdgeError {
         if inst.identity {
             return EdgeError::WORLD;
         }
-        let k = 2.0 * (inst.depth_scale + 3.0) * f32::EPSILON * 0.5;
-        let d_origin = k * (inst.inverse_norm * origin.abs().max_element() + inst.inverse_shift);
-        let e = EdgeError { rel: EdgeError::WORLD.rel + 8.0 * k, abs: 16.0 * d_origin };
+        let e = ObjectEdgeError::of(inst);
+        let abs = e.abs(origin.abs().max_element());
         // An overflowing bound doubts everything rather than nothing.
-        if e.abs.is_finite() {
-            e
+        if abs.is_finite() {
+            EdgeError { rel: e.rel, abs }
         } else {
             EdgeError { rel: f32::INFINITY, abs: f32::INFINITY }
         }

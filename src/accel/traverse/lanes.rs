@@ -19,7 +19,7 @@ use super::super::blas::Blas;
 use super::super::bvh::Node;
 use super::super::ray::Ray;
 use super::super::tlas::AccelInstance;
-use super::super::triangle::{EdgeError, RayPre, T_DOUBT};
+use super::super::triangle::{EdgeError, ObjectEdgeError, RayPre, T_DOUBT};
 use super::{alpha_passes_doubting, pad_up, SLAB_PAD};
 use crate::accel::{Accel, RayCost};
 use crate::exact::{settles, ClosestHit, Doubted, Space};
@@ -250,7 +250,8 @@ impl Soa {
             s.load(&world.slack[b..]).store(&mut self.slack[b..]);
             s.load(&world.tmin_box[b..]).store(&mut self.tmin_box[b..]);
             if self.exact {
-                for_bits(act[g], |k| self.set_exact(inst, world, b + k, b + k));
+                self.set_exact(s, inst, b, [ox, oy, oz]);
+                self.world_rays[b..b + S::LANES].copy_from_slice(&world.world_rays[b..b + S::LANES]);
             }
         }
         // The sum of the transformed directions (the map is linear).
@@ -291,20 +292,32 @@ impl Soa {
             slack.store(&mut self.slack[b..]);
             tmin_box.store(&mut self.tmin_box[b..]);
             if self.exact {
+                self.set_exact(s, inst, b, [ox, oy, oz]);
                 for (k, &i) in lanes[b..b + cnt].iter().enumerate() {
-                    self.set_exact(inst, world, b + k, i as usize);
+                    self.world_rays[b + k] = world.world_rays[i as usize];
                 }
             }
         }
         self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
     }
 
-    /// Exact mode: lane `i`'s [`EdgeError`] in `inst`'s space and its world
-    /// ray, for world lane `w`.
-    fn set_exact(&mut self, inst: &AccelInstance, world: &Soa, i: usize, w: usize) {
-        let e = EdgeError::object(inst, Vec3::new(world.ox[w], world.oy[w], world.oz[w]));
-        (self.edge_rel[i], self.edge_abs[i]) = (e.rel, e.abs);
-        self.world_rays[i] = world.world_rays[w];
+    /// Exact mode: the [`EdgeError`] in `inst`'s space of the lanes of the
+    /// group at `b`, whose world origins are `o`: `EdgeError::object` lane
+    /// by lane, with the same operations.
+    #[inline(always)]
+    fn set_exact<S: Simd>(&mut self, s: S, inst: &AccelInstance, b: usize, o: [S::F; 3]) {
+        let (rel, abs) = if inst.identity {
+            (s.splat(EdgeError::WORLD.rel), s.splat(EdgeError::WORLD.abs))
+        } else {
+            let e = ObjectEdgeError::of(inst);
+            let m = o[0].abs().max(o[1].abs()).max(o[2].abs());
+            let abs = s.splat(16.0) * (s.splat(e.k) * (s.splat(e.inverse_norm) * m + s.splat(e.inverse_shift)));
+            // An overflowing bound doubts everything rather than nothing.
+            let (finite, inf) = (abs.lt(s.splat(f32::INFINITY)), s.splat(f32::INFINITY));
+            (S::F::select(finite, s.splat(e.rel), inf), S::F::select(finite, abs, inf))
+        };
+        rel.store(&mut self.edge_rel[b..]);
+        abs.store(&mut self.edge_abs[b..]);
     }
 
     /// The scalar constants of lane `i` (for scalar fallbacks).
@@ -1172,5 +1185,57 @@ pub fn near_first(nodes: &[Node], left: u32, dir: Vec3) -> (u32, u32) {
         (left, left + 1)
     } else {
         (left + 1, left)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::{Affine3A, Quat};
+
+    use super::*;
+    use crate::geom::Aabb;
+    use crate::simd::soft::Soft8;
+
+    /// An object-space fill gives every lane `EdgeError::object` of its
+    /// world origin, bit for bit, and its world ray.
+    #[test]
+    fn object_lanes_have_the_scalar_edge_error() {
+        let transforms = [
+            Affine3A::from_translation(Vec3::new(-13.7, 4.8, 1.8)),
+            Affine3A::from_scale_rotation_translation(Vec3::splat(0.01), Quat::from_rotation_y(0.7), Vec3::X * 3.0),
+            // An inverse so large that the bound overflows for the far origins.
+            Affine3A::from_scale(Vec3::splat(1e-12)),
+        ];
+        let rays: Vec<Ray> = (0..21)
+            .map(|i| {
+                let o = Vec3::new(i as f32 * 1.7 - 9.0, (i * i) as f32 * 0.3, -(i as f32) * 1e3);
+                let o = if i % 5 == 0 { o * 1e28 } else { o };
+                Ray::new(o, Vec3::new(0.3, -1.0, 0.1 * i as f32), 0.0, f32::INFINITY)
+            })
+            .collect();
+        let mut overflowed = 0;
+        for m in transforms {
+            let inst = AccelInstance::new(0, m, Aabb { min: Vec3::ZERO, max: Vec3::ONE });
+            let mut world = Soa { exact: true, ..Soa::default() };
+            world.resize(rays.len(), Soft8::LANES);
+            world.resize_world_rays();
+            for (i, r) in rays.iter().enumerate() {
+                (world.ox[i], world.oy[i], world.oz[i]) = (r.origin.x, r.origin.y, r.origin.z);
+                world.world_rays[i] = *r;
+            }
+            let mut object = Soa::default();
+            let all = vec![u32::MAX; world.groups()];
+            object.fill_object(Soft8, &world, &inst, &all, 0, world.groups() - 1);
+            for (i, r) in rays.iter().enumerate() {
+                let e = EdgeError::object(&inst, r.origin);
+                assert_eq!(
+                    (object.edge_rel[i].to_bits(), object.edge_abs[i].to_bits()),
+                    (e.rel.to_bits(), e.abs.to_bits())
+                );
+                assert_eq!(object.world_rays[i], *r);
+                overflowed += usize::from(e.abs == f32::INFINITY);
+            }
+        }
+        assert!(overflowed > 0 && overflowed < rays.len(), "some bounds overflow, not all: {overflowed}");
     }
 }
