@@ -12,6 +12,7 @@ use super::build::{build, BuildSettings, TlasBuilder};
 use super::bvh::{sah_cost, shape, validate, validate_stats, BvhStats, Node};
 use super::cluster;
 use super::ray::Ray;
+use super::triangle::RayPre;
 use super::wide::Bvh8;
 use crate::geom::numerics::gamma64;
 use crate::geom::Aabb;
@@ -25,6 +26,11 @@ pub struct AccelInstance {
     pub world_to_object: Affine3A,
     /// The transform is exactly the identity: rays are used as they are.
     pub identity: bool,
+    /// The transform is a translation (its linear part exactly the
+    /// identity; all of Sponza's 170 instances are): a ray keeps its
+    /// direction in object space, and with it the direction's constants
+    /// (`object_pre`).
+    pub translation: bool,
     /// The object bounds in world space, grown by what rounding can move
     /// the instance by as the traversal sees it (see `transform_error`), so
     /// the world-space TLAS test never culls a hit found in object space.
@@ -50,6 +56,7 @@ impl AccelInstance {
     pub fn new(blas: u32, object_to_world: Affine3A, object_bounds: Aabb) -> AccelInstance {
         let world_to_object = object_to_world.inverse();
         let identity = object_to_world == Affine3A::IDENTITY;
+        let translation = object_to_world.matrix3 == glam::Mat3A::IDENTITY;
         let exact = object_bounds.transformed(&object_to_world);
         let (world_bounds, ray_margin) = if identity || exact.is_empty() {
             (exact, 0.0)
@@ -65,6 +72,7 @@ impl AccelInstance {
             object_to_world,
             world_to_object,
             identity,
+            translation,
             world_bounds,
             ray_margin,
             depth_scale,
@@ -91,6 +99,24 @@ impl AccelInstance {
             dir: self.world_to_object.transform_vector3(ray.dir),
             tmin: ray.tmin,
             tmax: ray.tmax,
+        }
+    }
+
+    /// `RayPre::new(&self.to_object(ray))`, given `world = RayPre::new(ray)`.
+    /// A translation maps a direction with no zero component (`!robust`:
+    /// every reciprocal finite) to itself bit for bit (`x * 1 + y * 0 +
+    /// z * 0 = x` for `x != 0`, as `transform_vector3` computes it), so every
+    /// constant of the direction (reciprocal, shear, dominant axis) is
+    /// `world`'s and only the origin is mapped. `edge` is `world`'s for the
+    /// identity and the translation (exact mode sets its own).
+    #[inline(always)]
+    pub fn object_pre(&self, ray: &Ray, world: &RayPre) -> RayPre {
+        if self.identity {
+            *world
+        } else if self.translation && !world.robust {
+            RayPre { origin: self.world_to_object.transform_point3(ray.origin), ..*world }
+        } else {
+            RayPre::new(&self.to_object(ray))
         }
     }
 

@@ -240,12 +240,8 @@ impl<S: Simd, const EXACT: bool> Instances<'_, S, EXACT> {
     #[inline(always)]
     fn instance(&mut self, inst: u32, cost: &mut RayCost) -> bool {
         let a = &self.accel.instances[inst as usize];
-        let pre = if a.identity {
-            self.pre
-        } else {
-            let edge = EXACT.then(|| EdgeError::object(a, self.ray.origin));
-            RayPre { edge, ..RayPre::new(&a.to_object(self.ray)) }
-        };
+        let pre = a.object_pre(self.ray, &self.pre);
+        let pre = if EXACT && !a.identity { RayPre { edge: Some(EdgeError::object(a, self.ray.origin)), ..pre } } else { pre };
         let Some((root, _)) = self.accel.blases[a.blas as usize].wide.root else { return false };
         let (s, accel, ray) = (self.s, self.accel, self.ray);
         self.found = walk_blas::<S, EXACT>(s, accel, inst, ray, &pre, self.slack, root, &mut self.hit, self.any, cost);
