@@ -26,8 +26,8 @@ pub struct AccelInstance {
     pub world_to_object: Affine3A,
     /// The transform is exactly the identity: rays are used as they are.
     pub identity: bool,
-    /// The transform is a translation (its linear part exactly the
-    /// identity; all of Sponza's 170 instances are): a ray keeps its
+    /// The transform is a translation (the inverse's linear part exactly
+    /// the identity; all of Sponza's 170 instances are): a ray keeps its
     /// direction in object space, and with it the direction's constants
     /// (`object_pre`).
     pub translation: bool,
@@ -56,7 +56,7 @@ impl AccelInstance {
     pub fn new(blas: u32, object_to_world: Affine3A, object_bounds: Aabb) -> AccelInstance {
         let world_to_object = object_to_world.inverse();
         let identity = object_to_world == Affine3A::IDENTITY;
-        let translation = object_to_world.matrix3 == glam::Mat3A::IDENTITY;
+        let translation = world_to_object.matrix3 == glam::Mat3A::IDENTITY;
         let exact = object_bounds.transformed(&object_to_world);
         let (world_bounds, ray_margin) = if identity || exact.is_empty() {
             (exact, 0.0)

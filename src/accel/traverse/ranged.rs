@@ -27,8 +27,6 @@
 
 use std::cell::RefCell;
 
-use glam::Mat3A;
-
 use super::super::build::MAX_DEPTH;
 use super::super::bvh::Node;
 use super::super::tlas::AccelInstance;
@@ -353,7 +351,7 @@ impl Tracer<'_> {
             if self.obj_key != Some(key) {
                 let last = world.groups() - 1;
                 self.object.fill_object(s, world, ai, self.alive, 0, last);
-                if ai.world_to_object.matrix3 == Mat3A::IDENTITY {
+                if ai.translation {
                     self.fo.translate_from(fw, ai.world_to_object.translation.into());
                 } else {
                     let bounds = accel.bounds().transformed(&ai.world_to_object);

@@ -240,8 +240,10 @@ impl<S: Simd, const EXACT: bool> Instances<'_, S, EXACT> {
     #[inline(always)]
     fn instance(&mut self, inst: u32, cost: &mut RayCost) -> bool {
         let a = &self.accel.instances[inst as usize];
-        let pre = a.object_pre(self.ray, &self.pre);
-        let pre = if EXACT && !a.identity { RayPre { edge: Some(EdgeError::object(a, self.ray.origin)), ..pre } } else { pre };
+        let mut pre = a.object_pre(self.ray, &self.pre);
+        if EXACT && !a.identity {
+            pre.edge = Some(EdgeError::object(a, self.ray.origin));
+        }
         let Some((root, _)) = self.accel.blases[a.blas as usize].wide.root else { return false };
         let (s, accel, ray) = (self.s, self.accel, self.ray);
         self.found = walk_blas::<S, EXACT>(s, accel, inst, ray, &pre, self.slack, root, &mut self.hit, self.any, cost);
