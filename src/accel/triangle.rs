@@ -12,6 +12,7 @@ use glam::Vec3;
 use super::ray::Ray;
 use super::tlas::AccelInstance;
 use crate::geom::numerics::gamma;
+use crate::simd::Simd;
 
 /// Per-ray constants of the watertight test (and the slab test).
 #[derive(Clone, Copy, Debug)]
@@ -117,6 +118,12 @@ impl ObjectEdgeError {
     #[inline(always)]
     pub fn abs(&self, m: f32) -> f32 {
         16.0 * (self.k * (self.inverse_norm * m + self.inverse_shift))
+    }
+
+    /// [`Self::abs`] lane by lane, with the same operations.
+    #[inline(always)]
+    pub fn abs_lanes<S: Simd>(&self, s: S, m: S::F) -> S::F {
+        s.splat(16.0) * (s.splat(self.k) * (s.splat(self.inverse_norm) * m + s.splat(self.inverse_shift)))
     }
 }
 

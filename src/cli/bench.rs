@@ -10,7 +10,7 @@ use glam::Vec3;
 use raypack::accel::{BuildSettings, Builder, TlasBuilder};
 use raypack::bench::error::{self as error_bench, ErrorOptions};
 use raypack::bench::{self, BenchConfig, Kind, Report, Rival, Variant};
-use raypack::render::{Mode, RayOrder, RenderSettings, World};
+use raypack::render::{Mode, RayOrder, World};
 use raypack::scene::{Camera, Light, LightKind, Scene};
 use raypack::simd::Level;
 
@@ -584,8 +584,7 @@ fn run_error(args: &BenchArgs, width: u32, height: u32) -> Result<()> {
         reference_samples: args.reference_samples,
         passes: args.passes,
         geometry_rays: args.geometry_rays.max(1),
-        base: RenderSettings::default(),
-        cancel: None,
+        ..ErrorOptions::default()
     };
     let scenes = scene_paths(args);
     let many = scenes.len() > 1;

@@ -311,7 +311,7 @@ impl Soa {
         } else {
             let e = ObjectEdgeError::of(inst);
             let m = o[0].abs().max(o[1].abs()).max(o[2].abs());
-            let abs = s.splat(16.0) * (s.splat(e.k) * (s.splat(e.inverse_norm) * m + s.splat(e.inverse_shift)));
+            let abs = e.abs_lanes(s, m);
             // An overflowing bound doubts everything rather than nothing.
             let (finite, inf) = (abs.lt(s.splat(f32::INFINITY)), s.splat(f32::INFINITY));
             (S::F::select(finite, s.splat(e.rel), inf), S::F::select(finite, abs, inf))

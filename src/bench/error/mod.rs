@@ -170,13 +170,15 @@ pub fn configs(base: &RenderSettings, build: &BuildSettings, diag: f32) -> Vec<C
         out.push(Config { samples, ..Config::new(format!("{samples} samples"), "samples", base.clone()) });
     }
     // On/off knobs: the one not already set in `base` (the viewer's may be off).
-    for knob in ["shadows", "reflections", "refractions"] {
+    type Switch = fn(&mut RenderSettings) -> &mut bool;
+    let switches: [(&str, Switch); 3] = [
+        ("shadows", |s| &mut s.shadows),
+        ("reflections", |s| &mut s.reflections),
+        ("refractions", |s| &mut s.refractions),
+    ];
+    for (knob, switch) in switches {
         let mut s = base.clone();
-        let on = match knob {
-            "shadows" => &mut s.shadows,
-            "reflections" => &mut s.reflections,
-            _ => &mut s.refractions,
-        };
+        let on = switch(&mut s);
         *on = !*on;
         let name = format!("{} {knob}", if *on { "with" } else { "no" });
         out.push(Config::new(name, knob, s));
