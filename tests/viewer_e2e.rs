@@ -27,58 +27,75 @@ use std::time::{Duration, Instant};
 const WIDTH: &str = "640";
 const HEIGHT: &str = "360";
 
-/// A virtual X server, killed on drop.
+/// A virtual X server, stopped on drop.
 struct Xvfb {
     child: Child,
     display: String,
 }
 
 impl Drop for Xvfb {
+    /// SIGTERM first, so the server removes its `/tmp/.X<n>-lock` and socket
+    /// (a SIGKILLed server leaves them behind, and a machine that runs the
+    /// suite often fills up with stale locks); SIGKILL if it lingers.
     fn drop(&mut self) {
+        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
 }
 
-/// Starts Xvfb on a free display; `Err` says why it could not.
+/// Starts Xvfb on a display it picks itself (`-displayfd`: the server skips
+/// displays in use, clears stale locks of dead servers, and writes the number
+/// it took once it accepts connections); `Err` says why it could not.
 fn start_xvfb() -> Result<Xvfb, String> {
-    let mut last_error = String::new();
-    for n in 90..130 {
-        if Path::new(&format!("/tmp/.X{n}-lock")).exists() || Path::new(&format!("/tmp/.X11-unix/X{n}")).exists() {
-            continue;
+    let spawned = Command::new("Xvfb")
+        .args(["-displayfd", "1", "-screen", "0", "1280x800x24", "-nolisten", "tcp"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn();
+    let mut child = match spawned {
+        Ok(c) => c,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err("the Xvfb binary is not installed (apt-get install xvfb)".into())
         }
-        let display = format!(":{n}");
-        let spawned = Command::new("Xvfb")
-            .args([&display, "-screen", "0", "1280x800x24", "-nolisten", "tcp"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn();
-        let mut child = match spawned {
-            Ok(c) => c,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return Err("the Xvfb binary is not installed (apt-get install xvfb)".into())
-            }
-            Err(e) => return Err(format!("cannot run Xvfb: {e}")),
-        };
-        let socket = PathBuf::from(format!("/tmp/.X11-unix/X{n}"));
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = child.try_wait() {
-                last_error = format!("Xvfb {display} exited with {status}");
-                break;
-            }
-            if socket.exists() {
-                return Ok(Xvfb { child, display });
-            }
-            std::thread::sleep(Duration::from_millis(50));
+        Err(e) => return Err(format!("cannot run Xvfb: {e}")),
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stdout = child.stdout.take().expect("piped stdout");
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = BufReader::new(stdout).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let stderr = child.stderr.take().expect("piped stderr");
+    let errors = Arc::new(Mutex::new(String::new()));
+    let sink = Arc::clone(&errors);
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let mut text = sink.lock().unwrap();
+            text.push_str(&line);
+            text.push('\n');
         }
-        let _ = child.kill();
-        let _ = child.wait();
-        if last_error.is_empty() {
-            last_error = format!("Xvfb {display} did not come up within 10 s");
-        }
-    }
-    Err(last_error)
+    });
+    let why = match rx.recv_timeout(Duration::from_secs(20)) {
+        Ok(line) => match line.trim().parse::<u32>() {
+            Ok(n) => return Ok(Xvfb { child, display: format!(":{n}") }),
+            Err(_) => format!("Xvfb printed no display number ({:?})", line.trim()),
+        },
+        Err(_) => "Xvfb did not come up within 20 s".to_string(),
+    };
+    let _ = child.kill();
+    let _ = child.wait();
+    std::thread::sleep(Duration::from_millis(100));
+    Err(format!("{why}; its stderr: {}", errors.lock().unwrap().trim()))
 }
 
 /// A running viewer whose log (stderr and stdout) is collected line by line.
