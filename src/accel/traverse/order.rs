@@ -26,10 +26,23 @@ const MAX_CLUSTERS: usize = 8;
 pub struct Order {
     pub order: Vec<u32>,
     pub packets: Vec<(usize, usize)>,
-    /// (tile width, rays, block w, block h, order) of the cached tile layout.
-    key: Option<(usize, usize, usize, usize, RayOrder)>,
+    /// The last tile layout built and its key: in `order` and `packets`
+    /// (`tile_in_use`), or kept here while other batches use them. A
+    /// renderer alternates tiles of one size with their shadow batches, so
+    /// each tile after the first reuses the layout instead of sorting again.
+    tile: TileLayout,
+    tile_in_use: bool,
     cluster_of: Vec<u8>,
     keys: Vec<(u32, u32)>,
+}
+
+/// A tile layout ([`Order::build_blocks`]) kept for reuse.
+#[derive(Default)]
+struct TileLayout {
+    /// (tile width, rays, block w, block h, order, packet size limit).
+    key: Option<(usize, usize, usize, usize, RayOrder, usize)>,
+    order: Vec<u32>,
+    packets: Vec<(usize, usize)>,
 }
 
 impl Order {
@@ -45,14 +58,15 @@ impl Order {
         let w = hint.tile_width as usize;
         let max = max.max(1);
         if w > 0 && n > 0 && n.is_multiple_of(w) {
-            let key = (w, n, bw, bh, hint.ray_order);
-            if self.key != Some(key) {
+            let key = (w, n, bw, bh, hint.ray_order, max);
+            self.use_tile_layout(true);
+            if self.tile.key != Some(key) {
                 self.tile_layout(w, n / w, bw, bh, hint.ray_order, max);
-                self.key = Some(key);
+                self.tile.key = Some(key);
             }
             return;
         }
-        self.key = None;
+        self.use_tile_layout(false);
         self.order.clear();
         self.packets.clear();
         if hint.kind == Some(RayKind::Shadow) && self.cluster(rays) {
@@ -61,6 +75,16 @@ impl Order {
         }
         self.order.extend(0..n as u32);
         chunk(&mut self.packets, 0, n, max);
+    }
+
+    /// Puts the kept tile layout into `order` and `packets` (`on`), or
+    /// moves it out of them so that another batch can use them.
+    fn use_tile_layout(&mut self, on: bool) {
+        if self.tile_in_use != on {
+            std::mem::swap(&mut self.order, &mut self.tile.order);
+            std::mem::swap(&mut self.packets, &mut self.tile.packets);
+            self.tile_in_use = on;
+        }
     }
 
     fn tile_layout(&mut self, w: usize, h: usize, bw: usize, bh: usize, ord: RayOrder, max: usize) {
@@ -203,6 +227,28 @@ mod tests {
             assert!(o.packets.iter().all(|&(a, b)| b - a <= 64));
         }
         assert_eq!(morton(3, 5), 0b100111);
+    }
+
+    #[test]
+    fn a_tile_layout_is_kept_across_other_batches() {
+        let tile = vec![Ray::new(Vec3::ZERO, Vec3::X, 0.0, 1.0); 16 * 16];
+        let hint = TraceHint { tile_width: 16, ray_order: RayOrder::Morton, packet_size: 8, ..TraceHint::default() };
+        let shadow: Vec<Ray> = (0..40).map(|i| Ray::new(Vec3::splat(i as f32), Vec3::Y, 0.0, 2.0)).collect();
+        let shadow_hint = TraceHint { kind: Some(RayKind::Shadow), ..TraceHint::default() };
+        let fresh = |max| {
+            let mut o = Order::default();
+            o.build(&tile, &hint, max);
+            (o.order, o.packets)
+        };
+        let mut o = Order::default();
+        for max in [64, 64, 32, 64] {
+            o.build(&tile, &hint, max);
+            assert_eq!((o.order.clone(), o.packets.clone()), fresh(max), "tile, max {max}");
+            assert_eq!(o.tile.key, Some((16, 256, 8, 8, RayOrder::Morton, max)));
+            o.build(&shadow, &shadow_hint, 16);
+            assert_eq!(o.order, (0..40).collect::<Vec<u32>>());
+            assert_eq!(o.packets, vec![(0, 14), (14, 27), (27, 40)]);
+        }
     }
 
     #[test]
