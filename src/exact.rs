@@ -5,24 +5,26 @@
 //! a t near tmin, or two surfaces within rounding of each other can come
 //! out either way. With `TraceHint::exact` every triangle test checks its
 //! edge functions and t against their error bounds (`triangle::EdgeError`:
-//! one compare per lane, Woop et al. 2013's shear makes the bound cheap) and
-//! reports the rays it met such a case on, hits and near misses alike
-//! (`RayCost::uncertain`). Only those rays are traced again, by the f64
-//! reference; every other ray's f32 answer is the exact one already.
+//! one compare per lane, Woop et al. 2013's shear makes the bound cheap):
+//! a test outside such a case (most) gives the f32 answer the f64 one would.
 //!
-//! Most doubtful triangle tests are settled on the spot: the kernel
-//! (`settles`) runs the reference's own f64 test on that one triangle, on
+//! The doubtful triangle tests, hits and near misses alike, are settled on
+//! the spot: the kernel (`settle`) runs the reference's own f64 test on that one triangle, on
 //! the ray as the reference sees it (in an instance's object space: the
 //! world ray mapped by the reference's f64 inverse, `Space`), and keeps the
-//! f32 answer when both say hit, or both miss, and no tie with the closest
-//! hit is in reach. Only a disagreement, a tie, an alpha near its cutoff or
-//! an instance the reference leaves out flags the ray for the whole
-//! re-trace (`Fallback`, counted).
+//! f32 answer when both say hit, or both miss (ordered in f64 against the
+//! closest hit when a tie with it is in reach). When they disagree the
+//! kernel takes the f64 verdict (`Settled::Skip`, `Settled::Take`) and goes
+//! on. Only what it cannot decide that way flags the ray
+//! (`RayCost::uncertain`) for the whole re-trace by the f64 reference
+//! (`Fallback`, counted): a tie the f64 test cannot order, an alpha near
+//! its cutoff, an instance the reference leaves out.
 //!
-//! A re-evaluated hit keeps the f32 test's t, u, v for the triangle the
+//! A hit found in f64 keeps the f32 test's t, u, v for the triangle the
 //! reference found (`triangle::plane_hit`, what the kernels compute for it),
-//! so the answer does not depend on which rays a traversal mode happened to
-//! flag: every mode gives the same hits, bit for bit, as without exact mode.
+//! on the spot and in the re-trace alike, so the answer does not depend on
+//! which rays a traversal mode happened to flag: every mode gives the same
+//! hits, bit for bit, as without exact mode.
 
 use std::cell::{Cell, RefCell};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -31,7 +33,7 @@ use glam::Vec3;
 
 use crate::accel::tlas::AccelInstance;
 use crate::accel::traverse::{trace_closest_hinted, trace_occluded_hinted, Mode, TraceHint};
-use crate::accel::triangle::{plane_hit, RayPre};
+use crate::accel::triangle::{plane_hit, RayPre, TriHit};
 use crate::accel::{Accel, Hit, Ray, RayCost};
 use crate::reference::intersect::{candidate, Candidate, InputError, Ray64};
 use crate::reference::{widen_ray, Geometry, ObjectMap, RefHit, Reference};
@@ -47,6 +49,10 @@ pub struct Exact<'a> {
     rays: AtomicU64,
     reevaluated: AtomicU64,
     fallbacks: [AtomicU64; 4],
+    flipped: AtomicU64,
+    /// Disagreements go to the whole re-trace instead of taking the f64
+    /// verdict on the spot ([`Exact::retracing_disagreements`]).
+    retrace_disagreements: bool,
 }
 
 thread_local! {
@@ -73,12 +79,28 @@ impl<'a> Exact<'a> {
             rays: AtomicU64::new(0),
             reevaluated: AtomicU64::new(0),
             fallbacks: Default::default(),
+            flipped: AtomicU64::new(0),
+            retrace_disagreements: false,
         }
+    }
+
+    /// This exact mode with every disagreement between a doubted f32 test
+    /// and its f64 test re-traced whole, as before the kernels took the f64
+    /// verdict on the spot: the same answers, slower (tests/exact.rs
+    /// compares the two hit for hit).
+    pub fn retracing_disagreements(self) -> Exact<'a> {
+        Exact { retrace_disagreements: true, ..self }
     }
 
     /// Rays traced so far, and how many of them the f64 reference traced again.
     pub fn counts(&self) -> (u64, u64) {
         (self.rays.load(Ordering::Relaxed), self.reevaluated.load(Ordering::Relaxed))
+    }
+
+    /// Doubted triangle tests whose f32 answer the kernels replaced by the
+    /// f64 one on the spot (a test counts each time it is met).
+    pub fn flipped(&self) -> u64 {
+        self.flipped.load(Ordering::Relaxed)
     }
 
     /// The re-traced rays by why the kernels could not settle them (they sum
@@ -92,7 +114,7 @@ impl<'a> Exact<'a> {
     pub fn closest(&self, mode: Mode, hint: &TraceHint, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
         let hint = exact_hint(hint, costs.is_some());
         with_costs(rays.len(), costs, |c| {
-            drain_fallbacks();
+            self.begin();
             trace_closest_hinted(self.accel, mode, &hint, rays, hits, Some(c));
             self.reevaluate(c, |i| {
                 hits[i] = self.reference.closest(&rays[i]).map_or(Hit::MISS, |h| self.f32_hit(&rays[i], &h))
@@ -111,17 +133,26 @@ impl<'a> Exact<'a> {
     ) {
         let hint = exact_hint(hint, costs.is_some());
         with_costs(rays.len(), costs, |c| {
-            drain_fallbacks();
+            self.begin();
             trace_occluded_hinted(self.accel, mode, &hint, rays, occluded, Some(c));
             self.reevaluate(c, |i| occluded[i] = self.reference.occluded(&rays[i]));
         });
     }
 
+    /// Before a batch: this thread's counts cleared, and the kernels told
+    /// whether to take the f64 verdict of a disagreement on the spot.
+    fn begin(&self) {
+        drain_counts();
+        FLIP_ON_THE_SPOT.with(|f| f.set(!self.retrace_disagreements));
+    }
+
     /// Calls `f` on every ray the traversal doubts, and counts.
     fn reevaluate(&self, costs: &[RayCost], mut f: impl FnMut(usize)) {
-        for (count, n) in self.fallbacks.iter().zip(drain_fallbacks()) {
+        let (fallbacks, flipped) = drain_counts();
+        for (count, n) in self.fallbacks.iter().zip(fallbacks) {
             count.fetch_add(n, Ordering::Relaxed);
         }
+        self.flipped.fetch_add(flipped, Ordering::Relaxed);
         let mut n = 0;
         for (i, _) in costs.iter().enumerate().filter(|(_, c)| c.uncertain) {
             f(i);
@@ -140,13 +171,23 @@ impl<'a> Exact<'a> {
         let mesh = &self.scene.meshes[self.scene.instances[h.instance as usize].mesh as usize];
         let v = mesh.triangles[h.primitive as usize].map(|k| mesh.positions[k as usize]);
         let pre = if inst.identity { RayPre::new(ray) } else { RayPre::new(&inst.to_object(ray)) };
-        let f = plane_hit(&pre, v[0], v[1], v[2]);
-        let (t, u, v) = if f.t.is_finite() && f.u.is_finite() && f.v.is_finite() {
-            (f.t, f.u, f.v)
-        } else {
-            (h.t as f32, h.bary[1] as f32, h.bary[2] as f32)
-        };
-        Hit { t, instance: h.instance, primitive: h.primitive, u, v }
+        let f = f32_values(&pre, &v, h.t, h.bary);
+        Hit { t: f.t, instance: h.instance, primitive: h.primitive, u: f.u, v: f.v }
+    }
+}
+
+/// The values an exact answer reports for the triangle `tri` the reference
+/// hits at `t` with weights `bary`, on the f32 ray `pre` the kernels test
+/// it with: the f32 test's t, u, v (`plane_hit`), the f64 ones only when
+/// the f32 test cannot give any (a ray in the triangle's plane). The
+/// re-trace ([`Exact::f32_hit`]) and the kernels' on-the-spot verdicts
+/// ([`Settled::Take`]) both report this.
+fn f32_values(pre: &RayPre, tri: &[Vec3; 3], t: f64, bary: [f64; 3]) -> TriHit {
+    let f = plane_hit(pre, tri[0], tri[1], tri[2]);
+    if f.t.is_finite() && f.u.is_finite() && f.v.is_finite() {
+        f
+    } else {
+        TriHit { t: t as f32, u: bary[1] as f32, v: bary[2] as f32 }
     }
 }
 
@@ -207,57 +248,105 @@ pub struct ClosestHit<'a> {
     pub t: f32,
 }
 
-/// Settles a triangle test the kernel doubted, for the world ray `world`
-/// in `space`, tested in [world.tmin, `tmax`] (`tmax`: the closest hit's
-/// t, given as `closest`, or the ray's own end): true when the f32 answer
-/// stands. The f64 reference's test of this triangle
-/// (`reference::intersect::candidate` on the ray as `Reference::closest`
-/// maps it) must say the same; and where its t is within twice its f32
-/// error of the closest hit (a tie), the two must come in the reference's
-/// order (t, then instance, then primitive, both in f64) as in the f32 one.
-/// Else the ray needs the whole f64 re-trace: [`note`]s why.
-pub fn settles(space: &Space, world: &Ray, tmax: f32, doubted: &Doubted, closest: Option<&ClosestHit>) -> bool {
-    let Some((mut ray, err)) = space.ray(world) else {
-        note(Fallback::Unmapped);
-        return false;
-    };
-    ray.tmax = tmax as f64;
-    let c = candidate(&ray, &doubted.tri.map(|p| p.as_dvec3()), &err);
-    let inside = |c: &Candidate| c.bary.iter().all(|&b| b >= 0.0);
-    match (c, closest) {
-        (Some(c), Some(closest)) if inside(&c) && (c.t - ray.tmax).abs() <= 2.0 * c.t_err => {
-            match first_as_the_reference(space, world, &c, doubted, closest) {
-                Some(true) => true,
-                Some(false) => {
-                    note(Fallback::Disagrees);
-                    false
-                }
-                None => {
-                    note(Fallback::Tie);
-                    false
-                }
-            }
-        }
-        _ => {
-            let hit = c.is_some_and(|c| c.is_hit(ray.tmin, ray.tmax));
-            if hit != doubted.f32_hit.is_some() {
-                note(Fallback::Disagrees);
-            }
-            hit == doubted.f32_hit.is_some()
-        }
-    }
+/// What the f64 test makes of a triangle test the kernel doubted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Settled {
+    /// The f32 answer is the reference's.
+    Stands,
+    /// The f32 test takes the triangle (a hit in the interval, before the
+    /// closest hit), the reference does not: the kernel leaves it out.
+    Skip,
+    /// The reference takes the triangle, the f32 test does not: the kernel
+    /// records this hit, with the values the re-trace would report for it
+    /// ([`f32_values`]).
+    Take(TriHit),
+    /// Only the whole f64 re-trace can say ([`note`]d why).
+    Retrace,
 }
 
-/// Whether the f32 traversal and the reference agree on taking the doubted
-/// triangle (f64 candidate `c`) over the closest hit: Some(agree), None
-/// when the closest hit's triangle cannot be tested as the reference does.
+/// Settles a triangle test the kernel doubted, for the world ray `world`
+/// in `space`, tested in [world.tmin, `tmax`] (`tmax`: the closest hit's
+/// t, given as `closest`, or the ray's own end); `ray` makes the f32 ray
+/// the test used (the kernel's own constants, `RayPre::new` of the ray in
+/// that space), called only for a [`Settled::Take`]. The verdict is the f64
+/// reference's test of this triangle (`reference::intersect::candidate`
+/// on the ray as `Reference::closest` maps it); where its t is within
+/// twice its f32 error of the closest hit (a tie), the two are ordered as
+/// the reference orders them (t, then instance, then primitive, both in
+/// f64). The kernel then does what the reference does with this triangle.
+///
+/// Why that gives the re-trace's answer: the reference's closest hit is the
+/// least, by its order, of the triangles it finds hit; the kernel keeps a
+/// running least over the triangles it tests, each taken or left against the
+/// running closest hit either here (in f64) or by an f32 test whose error
+/// bounds say it decides as f64 does (the kernel's leaf code doubts every
+/// other case, including two lanes of a single ray's leaf group that are
+/// close in t). A running least whose every comparison is the reference's
+/// ends at the reference's hit, if the walk culls nothing it could pick: it
+/// culls at the running closest t plus the triangles' t error, and a hit
+/// taken here keeps that property because its recorded t is within its
+/// error bound of the reference's (checked below). The values recorded are
+/// the re-trace's (`f32_values`; an f32 hit's are the same `plane_hit`).
+pub fn settle(
+    space: &Space,
+    world: &Ray,
+    tmax: f32,
+    doubted: &Doubted,
+    closest: Option<&ClosestHit>,
+    ray: &dyn Fn() -> RayPre,
+) -> Settled {
+    let Some((mut ray64, err)) = space.ray(world) else {
+        note(Fallback::Unmapped);
+        return Settled::Retrace;
+    };
+    ray64.tmax = tmax as f64;
+    let c = candidate(&ray64, &doubted.tri.map(|p| p.as_dvec3()), &err);
+    let inside = |c: &Candidate| c.bary.iter().all(|&b| b >= 0.0);
+    // Whether the reference and the f32 traversal take the triangle.
+    let (f64_takes, f32_takes) = match (c, closest) {
+        (Some(c), Some(closest)) if inside(&c) && (c.t - ray64.tmax).abs() <= 2.0 * c.t_err => {
+            match first_as_the_reference(space, world, &c, doubted, closest) {
+                Some(order) => order,
+                None => {
+                    note(Fallback::Tie);
+                    return Settled::Retrace;
+                }
+            }
+        }
+        _ => (c.is_some_and(|c| c.is_hit(ray64.tmin, ray64.tmax)), doubted.f32_hit.is_some()),
+    };
+    if f64_takes == f32_takes {
+        return Settled::Stands;
+    }
+    if !FLIP_ON_THE_SPOT.with(Cell::get) {
+        note(Fallback::Disagrees);
+        return Settled::Retrace;
+    }
+    let Some(c) = c.filter(|_| f64_takes) else {
+        flipped();
+        return Settled::Skip;
+    };
+    let hit = f32_values(&ray(), doubted.tri, c.t, c.bary);
+    if !((hit.t as f64 - c.t).abs() <= c.t_err) {
+        // Later tests are checked against the recorded t as against any f32
+        // hit's: within its error bound of the reference's.
+        note(Fallback::Disagrees);
+        return Settled::Retrace;
+    }
+    flipped();
+    Settled::Take(hit)
+}
+
+/// Whether the reference and the f32 traversal take the doubted triangle
+/// (f64 candidate `c`) over the closest hit: (f64, f32), None when the
+/// closest hit's triangle cannot be tested as the reference does.
 fn first_as_the_reference(
     space: &Space,
     world: &Ray,
     c: &Candidate,
     d: &Doubted,
     closest: &ClosestHit,
-) -> Option<bool> {
+) -> Option<(bool, bool)> {
     let inst = &closest.accel.instances[closest.instance as usize];
     let tri = closest.accel.blases[inst.blas as usize].triangle_of(closest.primitive)?;
     let other;
@@ -276,7 +365,7 @@ fn first_as_the_reference(
     let f64_first = in_interval && (c.t < a.t || (c.t == a.t && key < closest_key));
     // The traversal: a hit in [tmin, closest.t] that `Hit::is_beaten_by`.
     let f32_first = d.f32_hit.is_some_and(|t| t < closest.t || (t == closest.t && key < closest_key));
-    Some(f64_first == f32_first)
+    Some((f64_first, f32_first))
 }
 
 /// Why exact mode re-traces a ray in f64 rather than settling its doubtful
@@ -284,8 +373,10 @@ fn first_as_the_reference(
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Fallback {
     /// The f64 test of a doubtful triangle gives the other answer (or puts
-    /// it on the other side of the closest hit it ties with): the f32
-    /// traversal went wrong there, and what is right may lie elsewhere.
+    /// it on the other side of the closest hit it ties with), and the
+    /// kernel cannot take that verdict on the spot: the f32 t of the hit it
+    /// would record is beyond its error bound (or
+    /// [`Exact::retracing_disagreements`]).
     Disagrees,
     /// A doubtful test ties with the closest hit, whose triangle the f64
     /// test cannot order it against (its plane is parallel to the ray in
@@ -312,10 +403,14 @@ impl Fallback {
 }
 
 thread_local! {
-    /// Rays sent to the re-trace by this thread's kernels, per [`Fallback`]
-    /// (drained by [`Exact`] around each batch; the kernels run on the
-    /// caller's thread).
+    /// Rays sent to the re-trace by this thread's kernels, per [`Fallback`],
+    /// and doubted tests they flipped on the spot (drained by [`Exact`]
+    /// around each batch; the kernels run on the caller's thread).
     static FALLBACKS: Cell<[u64; 4]> = const { Cell::new([0; 4]) };
+    static FLIPPED: Cell<u64> = const { Cell::new(0) };
+    /// Whether [`settle`] takes the f64 verdict of a disagreement (else it
+    /// re-traces the ray), as the running [`Exact`] says (default: takes it).
+    static FLIP_ON_THE_SPOT: Cell<bool> = const { Cell::new(true) };
 }
 
 /// Counts a ray the kernel sends to the f64 re-trace, and why. The kernels
@@ -329,9 +424,15 @@ pub fn note(why: Fallback) {
     });
 }
 
-/// This thread's fallback counts since the last call.
-fn drain_fallbacks() -> [u64; 4] {
-    FALLBACKS.with(|f| f.replace([0; 4]))
+/// Counts a doubted test whose f32 answer the kernel replaced by the f64 one.
+#[cold]
+fn flipped() {
+    FLIPPED.with(|f| f.set(f.get() + 1));
+}
+
+/// This thread's fallback and flip counts since the last call.
+fn drain_counts() -> ([u64; 4], u64) {
+    (FALLBACKS.with(|f| f.replace([0; 4])), FLIPPED.with(|f| f.replace(0)))
 }
 
 /// The traversal's hint in exact mode: work is counted only when the

@@ -77,11 +77,20 @@ fn disagreements(reference: &Reference, rays: &[Ray], a: &Answers) -> (usize, us
     (bad.iter().filter(|b| b.0).count(), bad.iter().filter(|b| b.1).count())
 }
 
-/// Exact mode against the reference and across modes on `rays`; with
+/// What one case showed: the f32 traversal's disagreements with the
+/// reference (closest, occlusion), and the doubted tests exact mode
+/// flipped to the f64 verdict on the spot.
+struct Checked {
+    f32_bad: (usize, usize),
+    flipped: u64,
+}
+
+/// Exact mode against the reference and across modes on `rays`, and its
+/// on-the-spot verdicts against the whole re-trace of every disagreement
+/// (`Exact::retracing_disagreements`), hit for hit; with
 /// `f32_must_disagree`, the f32 traversal must get some of them wrong
-/// (else the case shows nothing). Returns (f32 closest, f32 occlusion)
-/// disagreements.
-fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> (usize, usize) {
+/// (else the case shows nothing).
+fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> Checked {
     let reference = Reference::new(&world.scene, true);
     let f32_answers = trace(world, Mode::Single, None, rays);
     let f32_bad = disagreements(&reference, rays, &f32_answers);
@@ -97,6 +106,18 @@ fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> (
     let exact = world.exact();
     let want = trace(world, Mode::Single, Some(&exact), rays);
     assert_eq!(disagreements(&reference, rays, &want), (0, 0), "{label}: exact single disagrees with the reference");
+    let retracing = world.exact().retracing_disagreements();
+    let retraced = trace(world, Mode::Single, Some(&retracing), rays);
+    assert_eq!(retracing.flipped(), 0, "{label}: the re-tracing exact mode flipped a test");
+    for (i, ray) in rays.iter().enumerate() {
+        assert!(
+            same_hit(&want.hits[i], &retraced.hits[i]),
+            "{label}: settled on the spot {:?}, re-traced {:?}, on {ray:?}",
+            want.hits[i],
+            retraced.hits[i]
+        );
+        assert_eq!(want.occluded[i], retraced.occluded[i], "{label}: occlusion settled on the spot differs on {ray:?}");
+    }
     for mode in Mode::ALL.into_iter().filter(|&m| m != Mode::Single) {
         let got = trace(world, mode, Some(&exact), rays);
         for (i, ray) in rays.iter().enumerate() {
@@ -115,14 +136,17 @@ fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> (
     // Each re-traced ray is counted once, by the first reason met.
     assert_eq!(why.iter().map(|w| w.1).sum::<u64>(), re, "{label}: fallback counts {why:?}");
     let why: Vec<String> = why.iter().map(|(f, k)| format!("{} {k}", f.name())).collect();
+    let (_, retraced) = retracing.counts();
     report(&format!(
-        "exact {label}: {} rays, f32 disagrees with the f64 reference on {} closest and {} occlusion answers, exact on none (every mode); {re} of {n} traced rays re-evaluated ({})",
+        "exact {label}: {} rays, f32 disagrees with the f64 reference on {} closest and {} occlusion answers, exact on none (every mode); {re} of {n} traced rays re-evaluated ({}), {} doubted tests flipped on the spot; re-tracing every disagreement instead (single): {retraced} of {} rays, the same answers",
         rays.len(),
         f32_bad.0,
         f32_bad.1,
-        why.join(", ")
+        why.join(", "),
+        exact.flipped(),
+        2 * rays.len(),
     ));
-    f32_bad
+    Checked { f32_bad, flipped: exact.flipped() }
 }
 
 /// Grazing rays on long thin triangles (tests/stress.rs): near-parallel
@@ -131,7 +155,7 @@ fn check(label: &str, world: &World, rays: &[Ray], f32_must_disagree: bool) -> (
 #[test]
 fn exact_equals_the_reference_on_grazing_slivers() {
     let mut rng = Rng::new(0x96);
-    let mut f32_bad = 0;
+    let (mut f32_bad, mut flipped) = (0, 0);
     for length in [1e2f64, 1e4] {
         for aspect in [1e-3f64, 1e-6] {
             let width = length * aspect;
@@ -161,12 +185,14 @@ fn exact_equals_the_reference_on_grazing_slivers() {
                     .collect();
                 let label =
                     format!("sliver {length:e} x {aspect:e} {}", if k == 0 { "axis-aligned" } else { "rotated" });
-                let (a, b) = check(&label, &w, &rays, false);
-                f32_bad += a + b;
+                let c = check(&label, &w, &rays, false);
+                f32_bad += c.f32_bad.0 + c.f32_bad.1;
+                flipped += c.flipped;
             }
         }
     }
     assert!(f32_bad > 0, "the f32 traversal agreed with the reference on every grazing ray: the case shows nothing");
+    assert!(flipped > 0, "no doubted test was flipped on the spot: the comparison with the re-trace shows nothing");
 }
 
 /// Coplanar duplicates and rays along shared edges: two copies of a grid
@@ -230,9 +256,11 @@ fn exact_equals_the_reference_on_the_default_scene() {
 fn exact_equals_the_reference_on_sponza() {
     let Some(path) = resources::scene_file("Sponza/Sponza.gltf") else { return };
     let w = World::new(scene::load(&path, &Default::default()).expect("Sponza loads"), &BuildSettings::default());
+    let mut flipped = 0;
     for (kind, rays) in rendered_rays(&w, 96, 54) {
-        check(&format!("Sponza {}", kind.name()), &w, &rays, false);
+        flipped += check(&format!("Sponza {}", kind.name()), &w, &rays, false).flipped;
     }
+    assert!(flipped > 0, "no doubted test was flipped on the spot: the comparison with the re-trace shows nothing");
 }
 
 /// `raypack render --exact`: the setting reaches the frame (its JSON), and

@@ -22,7 +22,7 @@ use super::super::tlas::AccelInstance;
 use super::super::triangle::{EdgeError, ObjectEdgeError, RayPre, T_DOUBT};
 use super::{alpha_passes_doubting, pad_up, SLAB_PAD};
 use crate::accel::{Accel, RayCost};
-use crate::exact::{settles, ClosestHit, Doubted, Space};
+use crate::exact::{settle, ClosestHit, Doubted, Settled, Space};
 use crate::simd::{Float, Mask, Simd};
 
 /// Widest lane group any kernel uses; arrays are padded to a multiple of it.
@@ -89,7 +89,7 @@ pub struct Soa {
     pub edge_abs: Vec<f32>,
     /// Exact mode: each lane's world-space ray, and the space the lanes'
     /// rays are in, for settling a doubtful test in f64 on the spot as the
-    /// reference computes it (`crate::exact::settles`).
+    /// reference computes it (`crate::exact::settle`).
     pub world_rays: Vec<Ray>,
     pub space: Space,
 }
@@ -723,17 +723,32 @@ impl<F: Float> Doubt<F> {
 }
 
 /// A triangle of a leaf as exact mode settles a doubtful test of it: its
-/// vertices and tie-break key (instance, primitive).
+/// vertices, tie-break key (instance, primitive) and leaf index `i` in `blas`.
 struct LeafTri<'a> {
     tri: &'a [Vec3; 3],
     instance: u32,
     primitive: u32,
+    blas: &'a Blas,
+    i: usize,
 }
 
-/// Exact mode: the lanes of group `b..` (rays) whose doubtful test of `tri`
-/// (`doubt`; the lanes in `cand` hit at its t, in an interval up to `tmax`)
-/// the f64 test does not settle (`crate::exact::settles`); `closest`: the
-/// lanes' closest hits so far (closest-hit queries).
+/// Exact mode: the lanes of a lane group where the f64 test of one
+/// triangle leaves the answer unsettled (to be re-traced), skips the f32
+/// hit, or takes a hit the f32 test did not find.
+#[derive(Clone, Copy, Default)]
+struct Verdicts {
+    retrace: u32,
+    skip: u32,
+    take: u32,
+}
+
+/// Exact mode: the f64 verdicts on the doubtful tests `doubt` of `tri` by
+/// the lanes of group `b..` (rays; the lanes in `cand` hit at its t, in an
+/// interval up to `tmax`). Each lane meets one triangle at a time, so a hit
+/// taken is simply the lane's new closest hit: a closest-hit query (`h`:
+/// the lanes' closest hits so far) records it there (t, u, v, ids); an
+/// any-hit query takes it as the lane's occluder. A taken hit passes the
+/// alpha test first.
 #[cold]
 #[inline(never)]
 fn unsettled(
@@ -743,9 +758,10 @@ fn unsettled(
     cand: (u32, &[f32; 16]),
     tmax: &[f32; 16],
     tri: &LeafTri,
-    closest: Option<(&Accel, &Hits)>,
-) -> u32 {
-    let mut out = 0;
+    accel: &Accel,
+    mut h: Option<&mut Hits>,
+) -> Verdicts {
+    let mut out = Verdicts::default();
     for_bits(doubt, |k| {
         let i = b + k;
         let doubted = Doubted {
@@ -754,14 +770,30 @@ fn unsettled(
             primitive: tri.primitive,
             f32_hit: (cand.0 & (1 << k) != 0).then_some(cand.1[k]),
         };
-        let closest = closest.filter(|(_, h)| h.inst[i] != u32::MAX).map(|(accel, h)| ClosestHit {
+        let closest = h.as_deref().filter(|h| h.inst[i] != u32::MAX).map(|h| ClosestHit {
             accel,
             instance: h.inst[i],
             primitive: h.prim[i],
             t: tmax[k],
         });
-        if !settles(&r.space, &r.world_rays[i], tmax[k], &doubted, closest.as_ref()) {
-            out |= 1 << k;
+        match settle(&r.space, &r.world_rays[i], tmax[k], &doubted, closest.as_ref(), &|| r.pre(i)) {
+            Settled::Stands => {}
+            Settled::Skip => out.skip |= 1 << k,
+            Settled::Take(hit) => {
+                let mut doubt = false;
+                if alpha_passes_doubting(accel, tri.blas, tri.i, hit.u, hit.v, Some(&mut doubt)) {
+                    out.take |= 1 << k;
+                    if let Some(h) = h.as_deref_mut() {
+                        (h.t[i], h.u[i], h.v[i], h.inst[i], h.prim[i]) =
+                            (hit.t, hit.u, hit.v, tri.instance, tri.primitive);
+                    }
+                } else {
+                    // An f32 miss the f64 test finds hit and the alpha test rejects.
+                    out.skip |= 1 << k;
+                }
+                out.retrace |= (doubt as u32) << k;
+            }
+            Settled::Retrace => out.retrace |= 1 << k,
         }
     });
     out
@@ -997,11 +1029,22 @@ fn leaf_closest_with<S: Simd, P: Pick<S>, const EXACT: bool>(
     for i in first..first + count {
         let mut doubt = Doubt::new(s);
         let cand = woop::<S, P, EXACT>(s, p, ray, &blas.triangles[i], t, act, &mut doubt);
+        // Exact mode: the lanes whose f64 verdict skips the triangle, or took it.
+        let (mut skip, mut taken) = (0, 0);
         if EXACT && doubt.lanes & !uncertain != 0 {
             let (hit, ct) = cand.map_or((0, [0.0; 16]), |c| (c.0.bits(), c.1.to_array()));
-            let tri = LeafTri { tri: &blas.triangles[i], instance: inst, primitive: blas.primitive_ids[i] };
-            let closest = Some((accel, &*h));
-            uncertain |= unsettled(r, b, doubt.lanes & !uncertain, (hit, &ct), &t.to_array(), &tri, closest);
+            let (primitive, tri) = (blas.primitive_ids[i], &blas.triangles[i]);
+            let tri = LeafTri { tri, instance: inst, primitive, blas, i };
+            let f = unsettled(r, b, doubt.lanes & !uncertain, (hit, &ct), &t.to_array(), &tri, accel, Some(h));
+            (uncertain, skip, taken) = (uncertain | f.retrace, f.skip, f.take);
+            if taken != 0 {
+                // Recorded in `h` already: the running values follow.
+                let m = s.mask(taken);
+                t = S::F::select(m, s.load(&h.t[b..]), t);
+                u = S::F::select(m, s.load(&h.u[b..]), u);
+                v = S::F::select(m, s.load(&h.v[b..]), v);
+                changed |= taken;
+            }
         }
         let Some((ok, tt, uu, vv)) = cand else { continue };
         if !ok.any() {
@@ -1018,6 +1061,9 @@ fn leaf_closest_with<S: Simd, P: Pick<S>, const EXACT: bool>(
                     win |= 1 << k;
                 }
             });
+        }
+        if EXACT {
+            win &= !(skip | taken);
         }
         if alpha && blas.alpha_index[i] != u32::MAX && win != 0 {
             let (ua, va) = (uu.to_array(), vv.to_array());
@@ -1137,14 +1183,21 @@ fn leaf_any_with<S: Simd, P: Pick<S>, const EXACT: bool>(
     for i in first..first + count {
         let mut doubt = Doubt::new(s);
         let cand = woop::<S, P, EXACT>(s, p, ray, &blas.triangles[i], tmax, s.mask(active), &mut doubt);
+        // Exact mode: the lanes whose f64 verdict skips the triangle.
+        let mut skip = 0;
         if EXACT && doubt.lanes & !*uncertain != 0 {
             let (hit, ct) = cand.map_or((0, [0.0; 16]), |c| (c.0.bits(), c.1.to_array()));
             // Any-hit: no closest hit to order against (the key is unused).
-            let tri = LeafTri { tri: &blas.triangles[i], instance: u32::MAX, primitive: blas.primitive_ids[i] };
-            *uncertain |= unsettled(r, b, doubt.lanes & !*uncertain, (hit, &ct), &tmax.to_array(), &tri, None);
+            let (primitive, tri) = (blas.primitive_ids[i], &blas.triangles[i]);
+            let tri = LeafTri { tri, instance: u32::MAX, primitive, blas, i };
+            let f = unsettled(r, b, doubt.lanes & !*uncertain, (hit, &ct), &tmax.to_array(), &tri, accel, None);
+            (*uncertain, skip) = (*uncertain | f.retrace, f.skip);
+            // An f32 miss the f64 test takes: occluded.
+            found |= f.take;
+            active &= !f.take;
         }
         let Some((ok, _, uu, vv)) = cand else { continue };
-        let mut hit = ok.bits();
+        let mut hit = ok.bits() & !skip;
         if hit == 0 {
             continue;
         }

@@ -25,7 +25,7 @@ use super::super::triangle::intersect_doubting;
 use super::lanes::{near_first, slab_gather, Hits, Soa, MAX_LANES};
 use super::{alpha_passes_doubting, pad_up, TraceHint};
 use crate::accel::{Accel, Hit, Ray, RayCost};
-use crate::exact::{settles, ClosestHit, Doubted};
+use crate::exact::{settle, ClosestHit, Doubted, Settled};
 use crate::simd::{dispatch, Kernel, Mask, Simd};
 
 /// Rays partition-traversed together at most (longer batches are cut).
@@ -354,7 +354,9 @@ impl Walk<'_> {
                         let [a, b, cc] = blas.triangles[i];
                         let tmax = if self.occlusion { pre.tmax } else { h.t[j] };
                         let mut doubt = false;
-                        let found = intersect_doubting(&pre, a, b, cc, tmax, &mut doubt);
+                        let mut found = intersect_doubting(&pre, a, b, cc, tmax, &mut doubt);
+                        // Exact mode: the f64 verdict takes the hit whatever its f32 t says.
+                        let mut force = false;
                         if doubt && !h.uncertain[j] {
                             let tri = [a, b, cc];
                             let doubted = Doubted {
@@ -369,7 +371,12 @@ impl Walk<'_> {
                                 primitive: h.prim[j],
                                 t: tmax,
                             });
-                            h.uncertain[j] = !settles(&r.space, &r.world_rays[j], tmax, &doubted, closest.as_ref());
+                            match settle(&r.space, &r.world_rays[j], tmax, &doubted, closest.as_ref(), &|| pre) {
+                                Settled::Stands => {}
+                                Settled::Skip => found = None,
+                                Settled::Take(hit) => (found, force) = (Some(hit), true),
+                                Settled::Retrace => h.uncertain[j] = true,
+                            }
                         }
                         if self.occlusion {
                             if let Some(t) = found {
@@ -385,7 +392,7 @@ impl Walk<'_> {
                             let prim = blas.primitive_ids[i];
                             let key = ((inst as u64) << 32) | prim as u64;
                             let old = ((h.inst[j] as u64) << 32) | h.prim[j] as u64;
-                            let beats = t.t < h.t[j] || (t.t == h.t[j] && key < old);
+                            let beats = force || t.t < h.t[j] || (t.t == h.t[j] && key < old);
                             let doubt = r.exact.then_some(&mut h.uncertain[j]);
                             if beats && alpha_passes_doubting(accel, blas, i, t.u, t.v, doubt) {
                                 (h.t[j], h.u[j], h.v[j], h.inst[j], h.prim[j]) = (t.t, t.u, t.v, inst, prim);

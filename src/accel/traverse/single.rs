@@ -3,14 +3,14 @@
 //! one SIMD test of its eight child boxes (`walk8`), nearest child first.
 //! It is the reference every other mode is tested against.
 
-use super::lanes::Doubt;
+use super::lanes::{Candidates, Doubt};
 use super::tri8::{close_lanes, intersect_lanes, TriRay};
 use super::walk8::{walk_below, BoxRay, BoxTest, Visit};
 use super::{alpha_passes_doubting, pad_up};
-use crate::accel::triangle::{EdgeError, RayPre};
+use crate::accel::triangle::{EdgeError, RayPre, TriHit};
 use crate::accel::wide::ChildRef;
 use crate::accel::{Accel, Blas, Hit, Ray, RayCost};
-use crate::exact::{settles, ClosestHit, Doubted, Space};
+use crate::exact::{settle, ClosestHit, Doubted, Settled, Space};
 use crate::simd::{dispatch, Float, Kernel, Level, Mask, Simd};
 
 /// The SIMD level single rays use at most: eight lanes test a node's eight
@@ -404,7 +404,9 @@ impl<S: Simd, const EXACT: bool> Visit for Triangles<'_, S, EXACT> {
             let active = s.mask((1u32 << lanes) - 1);
             let tmax = if self.any { self.tmax } else { self.hit.t };
             let mut doubt = Doubt::new(s);
-            let hits = intersect_lanes::<S, EXACT>(s, &self.tri, &blas.soa, g, tmax, active, &mut doubt);
+            let mut hits = intersect_lanes::<S, EXACT>(s, &self.tri, &blas.soa, g, tmax, active, &mut doubt);
+            // Exact mode: the doubtful misses the f64 test finds hit.
+            let mut taken = 0;
             if EXACT && !cost.uncertain {
                 let (hit, t) = hits.map_or((0, [0.0; 16]), |h| (h.0.bits(), h.1.to_array()));
                 if !self.any && hit.count_ones() > 1 {
@@ -412,21 +414,49 @@ impl<S: Simd, const EXACT: bool> Visit for Triangles<'_, S, EXACT> {
                 }
                 // Doubtful misses now; doubtful hits in the update order below.
                 if doubt.lanes & !hit != 0 {
-                    cost.uncertain = self.unsettled(g, tmax, 0, &t, doubt.lanes & !hit);
+                    match self.settle_misses(g, tmax, doubt.lanes & !hit) {
+                        Some(t) if t.bits != 0 => {
+                            (taken, hits) = (t.bits, Some(t.merged(s, hits)));
+                            // Their f32 t may misorder them with the other hits:
+                            // every hit of the group is settled against the
+                            // closest so far.
+                            if !self.any {
+                                doubt.lanes |= hit;
+                            }
+                        }
+                        Some(_) => {}
+                        None => cost.uncertain = true,
+                    }
                 }
             }
+            // Exact mode: a lane of this group replaced the closest hit.
+            let mut moved = false;
             if let Some((ok, t, u, v)) = hits {
                 let mut bits = ok.bits();
-                let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
+                let (mut t, mut u, mut v) = (t.to_array(), u.to_array(), v.to_array());
                 while bits != 0 {
                     let k = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
                     let i = g + k;
-                    if EXACT && doubt.lanes & (1 << k) != 0 && !cost.uncertain {
+                    // Exact mode: the f64 verdict takes this lane whatever its f32 t says.
+                    let mut force = false;
+                    if EXACT && taken & (1 << k) != 0 && !moved {
+                        // Taken over the closest hit before this group, which is
+                        // still the closest (else it is settled again below).
+                        force = true;
+                    } else if EXACT && doubt.lanes & (1 << k) != 0 && !cost.uncertain {
                         // Against the closest hit as the lanes before it left it.
                         let now = if self.any { self.tmax } else { self.hit.t };
-                        let hit = if t[k] <= now { 1 << k } else { 0 };
-                        cost.uncertain = self.unsettled(g, now, hit, &t, 1 << k);
+                        let hit = (t[k] <= now).then_some(t[k]);
+                        match self.settle_hit(g + k, now, hit) {
+                            Settled::Stands => {}
+                            Settled::Skip => continue,
+                            Settled::Take(hit) => {
+                                (t[k], u[k], v[k]) = (hit.t, hit.u, hit.v);
+                                force = true;
+                            }
+                            Settled::Retrace => cost.uncertain = true,
+                        }
                     }
                     let doubt = EXACT.then_some(&mut cost.uncertain);
                     if self.any {
@@ -437,10 +467,12 @@ impl<S: Simd, const EXACT: bool> Visit for Triangles<'_, S, EXACT> {
                         continue;
                     }
                     let key = ((self.inst as u64) << 32) | blas.primitive_ids[i] as u64;
-                    if self.hit.is_beaten_by(t[k], key) && alpha_passes_doubting(self.accel, blas, i, u[k], v[k], doubt)
+                    if (force || self.hit.is_beaten_by(t[k], key))
+                        && alpha_passes_doubting(self.accel, blas, i, u[k], v[k], doubt)
                     {
                         *self.hit =
                             Hit { t: t[k], instance: self.inst, primitive: blas.primitive_ids[i], u: u[k], v: v[k] };
+                        moved = EXACT;
                     }
                 }
             }
@@ -451,14 +483,42 @@ impl<S: Simd, const EXACT: bool> Visit for Triangles<'_, S, EXACT> {
 }
 
 impl<S: Simd, const EXACT: bool> Triangles<'_, S, EXACT> {
-    /// Exact mode: whether the f64 test leaves any doubtful lane of leaf
-    /// group `g` unsettled (`crate::exact::settles`; lanes `hit` hit at `t`
-    /// in [tmin, tmax]).
+    /// Exact mode: settles the doubtful misses `doubt` of leaf group `g`,
+    /// tested against `tmax` (the closest hit before the group): the ones
+    /// the f64 test finds hit, or None when the ray must be re-traced.
     #[cold]
     #[inline(never)]
-    fn unsettled(&self, g: usize, tmax: f32, hit: u32, t: &[f32; 16], doubt: u32) -> bool {
-        // Made here, not per instance visit: most visits doubt nothing.
-        let space = Space::of(&self.accel.instances[self.inst as usize]);
+    fn settle_misses(&self, g: usize, tmax: f32, doubt: u32) -> Option<Taken> {
+        let mut out = Taken::default();
+        let (space, closest) = self.settling();
+        let mut bits = doubt;
+        while bits != 0 {
+            let k = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            match settle(&space, self.world, tmax, &self.doubted(g + k, None), closest.as_ref(), &|| self.object_ray())
+            {
+                // An f32 miss is never skipped.
+                Settled::Stands | Settled::Skip => {}
+                Settled::Take(hit) => out.add(k, hit),
+                Settled::Retrace => return None,
+            }
+        }
+        Some(out)
+    }
+
+    /// Exact mode: settles the doubtful test of leaf triangle `i`, an f32
+    /// hit at `hit` in [tmin, tmax] or not, against the closest hit so far.
+    #[cold]
+    #[inline(never)]
+    fn settle_hit(&self, i: usize, tmax: f32, hit: Option<f32>) -> Settled {
+        let (space, closest) = self.settling();
+        settle(&space, self.world, tmax, &self.doubted(i, hit), closest.as_ref(), &|| self.object_ray())
+    }
+
+    /// What settling needs of this instance visit: its space (made here,
+    /// not per visit: most visits doubt nothing) and the closest hit.
+    #[inline(always)]
+    fn settling(&self) -> (Space, Option<ClosestHit<'_>>) {
         let h = &self.hit;
         let closest = (!self.any && h.is_hit()).then_some(ClosestHit {
             accel: self.accel,
@@ -466,21 +526,52 @@ impl<S: Simd, const EXACT: bool> Triangles<'_, S, EXACT> {
             primitive: h.primitive,
             t: h.t,
         });
-        let mut bits = doubt;
-        while bits != 0 {
-            let k = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            let doubted = Doubted {
-                tri: &self.blas.triangles[g + k],
-                instance: self.inst,
-                primitive: self.blas.primitive_ids[g + k],
-                f32_hit: (hit & (1 << k) != 0).then_some(t[k]),
-            };
-            if !settles(&space, self.world, tmax, &doubted, closest.as_ref()) {
-                return true;
-            }
+        (Space::of(&self.accel.instances[self.inst as usize]), closest)
+    }
+
+    /// The f32 ray the triangles were tested with, as the walk made it
+    /// (`AccelInstance::object_pre` of the world ray).
+    fn object_ray(&self) -> RayPre {
+        self.accel.instances[self.inst as usize].object_pre(self.world, &RayPre::new(self.world))
+    }
+
+    /// The doubted test of leaf triangle `i`, an f32 hit at `hit`.
+    #[inline(always)]
+    fn doubted(&self, i: usize, hit: Option<f32>) -> Doubted<'_> {
+        Doubted {
+            tri: &self.blas.triangles[i],
+            instance: self.inst,
+            primitive: self.blas.primitive_ids[i],
+            f32_hit: hit,
         }
-        false
+    }
+}
+
+/// Exact mode: the doubtful misses of a leaf group that the f64 test finds
+/// hit (`bits`), with the values to record for them.
+#[derive(Default)]
+struct Taken {
+    bits: u32,
+    t: [f32; 16],
+    u: [f32; 16],
+    v: [f32; 16],
+}
+
+impl Taken {
+    fn add(&mut self, k: usize, hit: TriHit) {
+        self.bits |= 1 << k;
+        (self.t[k], self.u[k], self.v[k]) = (hit.t, hit.u, hit.v);
+    }
+
+    /// The group's f32 hits with the taken lanes added.
+    #[inline(always)]
+    fn merged<S: Simd>(&self, s: S, hits: Option<Candidates<S>>) -> Candidates<S> {
+        let m = s.mask(self.bits);
+        let (t, u, v) = (s.load(&self.t), s.load(&self.u), s.load(&self.v));
+        match hits {
+            Some((ok, tt, uu, vv)) => (ok | m, S::F::select(m, t, tt), S::F::select(m, u, uu), S::F::select(m, v, vv)),
+            None => (m, t, u, v),
+        }
     }
 }
 
