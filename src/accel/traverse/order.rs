@@ -116,33 +116,44 @@ impl Order {
     }
 
     /// Splits shadow rays by light; false (nothing done) when no cluster
-    /// gathers more than one ray in eight.
+    /// gathers more than one ray in eight. Distances and angles are
+    /// compared squared (no square root per ray and representative).
     fn cluster(&mut self, rays: &[Ray]) -> bool {
-        // Representatives: an end point (with a tolerance) or a unit direction.
+        // Representatives: an end point with its squared tolerance, or a
+        // unit direction.
         let mut reps: Vec<(bool, Vec3, f32)> = Vec::with_capacity(MAX_CLUSTERS);
         self.cluster_of.clear();
         let mut counts = [0usize; MAX_CLUSTERS + 1];
+        const COS2: f32 = 0.99999 * 0.99999;
         for r in rays {
             let c = if !r.is_valid() {
                 MAX_CLUSTERS
             } else if r.tmax.is_finite() {
+                // Within 1e-3 of the segment's length of the representative's
+                // end point (or of its own tolerance, whichever is larger).
                 let e = r.origin + r.dir * r.tmax;
-                let tol = 1e-3 * (r.dir.length() * (r.tmax - r.tmin.max(0.0))).max(1e-6);
-                let found = reps.iter().position(|&(point, p, t)| point && (e - p).length() <= tol.max(t));
+                let span = r.tmax - r.tmin.max(0.0);
+                let tol2 = (1e-6 * r.dir.length_squared() * span * span).max(1e-18);
+                let found = reps.iter().position(|&(point, p, t2)| point && (e - p).length_squared() <= tol2.max(t2));
                 match found {
                     Some(c) => c,
                     None if reps.len() < MAX_CLUSTERS && e.is_finite() => {
-                        reps.push((true, e, tol));
+                        reps.push((true, e, tol2));
                         reps.len() - 1
                     }
                     None => MAX_CLUSTERS,
                 }
             } else {
-                let d = r.dir.normalize_or_zero();
-                match reps.iter().position(|&(point, p, _)| !point && d.dot(p) >= 0.99999) {
+                // Within 0.99999 in cosine of the representative's direction.
+                let (d, d2) = (r.dir, r.dir.length_squared());
+                let near = |p: Vec3| {
+                    let c = d.dot(p);
+                    c > 0.0 && c * c >= COS2 * d2
+                };
+                match reps.iter().position(|&(point, p, _)| !point && near(p)) {
                     Some(c) => c,
-                    None if reps.len() < MAX_CLUSTERS => {
-                        reps.push((false, d, 0.0));
+                    None if reps.len() < MAX_CLUSTERS && d2 > 0.0 => {
+                        reps.push((false, d / d2.sqrt(), 0.0));
                         reps.len() - 1
                     }
                     None => MAX_CLUSTERS,
@@ -154,14 +165,21 @@ impl Order {
         if counts[..MAX_CLUSTERS].iter().all(|&c| c * 8 < rays.len().max(8)) {
             return false;
         }
+        // One scatter pass: each cluster's rays in pixel order, clusters in
+        // representative order, the unclustered last.
+        let mut next = [0usize; MAX_CLUSTERS + 1];
+        let mut start = 0;
         for (c, &count) in counts.iter().enumerate() {
-            if count == 0 {
-                continue;
+            next[c] = start;
+            if count > 0 {
+                self.packets.push((start, start + count));
             }
-            let start = self.order.len();
-            self.order
-                .extend(self.cluster_of.iter().enumerate().filter(|&(_, &k)| k as usize == c).map(|(i, _)| i as u32));
-            self.packets.push((start, self.order.len()));
+            start += count;
+        }
+        self.order.resize(rays.len(), 0);
+        for (i, &c) in self.cluster_of.iter().enumerate() {
+            self.order[next[c as usize]] = i as u32;
+            next[c as usize] += 1;
         }
         true
     }
@@ -269,5 +287,31 @@ mod tests {
         o.build(&rays, &hint, 64);
         assert_eq!(o.packets, vec![(0, 50), (50, 100), (100, 150), (150, 200)]);
         assert!(o.order[..100].iter().all(|&i| i % 2 == 0));
+
+        // Ten point lights: light 0 behind every even ray, lights 1-9 in turn
+        // behind the odd ones. Lights 0-7 get a cluster each (in the order
+        // they first appear), the rays of lights 8 and 9 share the overflow
+        // cluster; every cluster keeps pixel order.
+        let light_of = |i: usize| if i % 2 == 0 { 0 } else { (i / 2) % 9 + 1 };
+        let rays: Vec<Ray> = (0..180)
+            .map(|i| {
+                let o = Vec3::new(i as f32 * 0.01, 0.0, 0.0);
+                let to = Vec3::new(light_of(i) as f32 * 3.0, 5.0, 0.0) - o;
+                Ray::new(o, to / to.length(), 0.0, to.length())
+            })
+            .collect();
+        o.build(&rays, &hint, 256);
+        let sizes = [90, 10, 10, 10, 10, 10, 10, 10, 20];
+        let mut start = 0;
+        for (c, &n) in sizes.iter().enumerate() {
+            assert_eq!(o.packets[c], (start, start + n), "cluster {c}");
+            let want: Vec<u32> = (0..180)
+                .filter(|&i| if c < 8 { light_of(i) == c } else { light_of(i) >= 8 })
+                .map(|i| i as u32)
+                .collect();
+            assert_eq!(o.order[start..start + n], want[..], "cluster {c}");
+            start += n;
+        }
+        assert_eq!(o.packets.len(), sizes.len());
     }
 }
