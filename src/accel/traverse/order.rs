@@ -292,7 +292,7 @@ mod tests {
         // behind the odd ones. Lights 0-7 get a cluster each (in the order
         // they first appear), the rays of lights 8 and 9 share the overflow
         // cluster; every cluster keeps pixel order.
-        let light_of = |i: usize| if i % 2 == 0 { 0 } else { (i / 2) % 9 + 1 };
+        let light_of = |i: usize| if i.is_multiple_of(2) { 0 } else { (i / 2) % 9 + 1 };
         let rays: Vec<Ray> = (0..180)
             .map(|i| {
                 let o = Vec3::new(i as f32 * 0.01, 0.0, 0.0);
