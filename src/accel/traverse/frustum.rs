@@ -37,7 +37,7 @@
 use glam::Vec3;
 
 use super::super::bvh::Node;
-use super::lanes::{Hits, Soa};
+use super::lanes::{Hits, Row, Soa};
 use crate::geom::Aabb;
 use crate::simd::{Float, Mask, Simd};
 
@@ -127,12 +127,11 @@ impl Frustum {
         };
         let (u, v) = ((k + 1) % 3, (k + 2) % 3);
         let sg = if sum[k] >= 0.0 { 1.0f32 } else { -1.0 };
-        let (os, ds) = ([&r.ox, &r.oy, &r.oz], [&r.dx, &r.dy, &r.dz]);
         let (inf, ninf, zero) = (s.splat(f32::INFINITY), s.splat(f32::NEG_INFINITY), s.splat(0.0));
         let ssg = s.splat(sg);
         let Some(first) = (g0..=g1).find(|&g| act[g] != 0) else { return self };
         let fi = first * S::LANES + act[first].trailing_zeros() as usize;
-        let o_first = [s.splat(r.ox[fi]), s.splat(r.oy[fi]), s.splat(r.oz[fi])];
+        let o_first = [s.splat(r.lane(Row::Ox, fi)), s.splat(r.lane(Row::Oy, fi)), s.splat(r.lane(Row::Oz, fi))];
 
         // Pass 1: validity, slopes, the plane behind all origins, magnitudes.
         let (mut su_lo, mut su_hi, mut sv_lo, mut sv_hi) = (inf, ninf, inf, ninf);
@@ -141,8 +140,8 @@ impl Frustum {
         // Whether every lane's shear axis is k: only then is a far limit in
         // l (segment ends, hits so far) the kz-entry rule of `slab_depth`.
         let mut depth_ok = true;
-        self.l_origin.resize(r.ox.len(), 0.0);
-        self.adk.resize(r.ox.len(), 0.0);
+        self.l_origin.resize(r.capacity(), 0.0);
+        self.adk.resize(r.capacity(), 0.0);
         for g in g0..=g1 {
             let bits = act[g];
             if bits == 0 {
@@ -150,8 +149,8 @@ impl Frustum {
             }
             let b = g * S::LANES;
             let m = s.mask(bits);
-            let o = [s.load(&os[0][b..]), s.load(&os[1][b..]), s.load(&os[2][b..])];
-            let d = [s.load(&ds[0][b..]), s.load(&ds[1][b..]), s.load(&ds[2][b..])];
+            let grp = r.group(s, g);
+            let (o, d) = (grp.origin(), grp.dir());
             let dk = ssg * d[k];
             let (au, av) = (d[u] / dk, d[v] / dk);
             let good = finite(s, o[0])
@@ -160,12 +159,12 @@ impl Frustum {
                 & finite(s, au)
                 & finite(s, av)
                 & dk.gt(zero)
-                & s.load(&r.tmin[b..]).ge(zero);
+                & grp.get(Row::Tmin).ge(zero);
             ok &= good.bits() & bits == bits;
             let same = o[0].eq(o_first[0]) & o[1].eq(o_first[1]) & o[2].eq(o_first[2]);
             common &= same.bits() & bits == bits;
-            finite_tmax &= s.load(&r.tmax[b..]).abs().lt(inf).bits() & bits == bits;
-            let pb = r.perm_bits[g];
+            finite_tmax &= grp.get(Row::Tmax).abs().lt(inf).bits() & bits == bits;
+            let pb = grp.summary.perm_bits;
             let on_k = match k {
                 0 => pb[4],
                 1 => pb[5],
@@ -180,8 +179,8 @@ impl Frustum {
             kmin = kmin.min(S::F::select(m, sk, inf));
             mag = mag.max(S::F::select(m, o[0].abs().max(o[1].abs()).max(o[2].abs()), zero));
             // How far before its origin (in l) a lane's boxes are tested:
-            // box tests lower tmin by the cull slack (`Soa::tmin_box`).
-            back = back.max(S::F::select(m, s.load(&r.slack[b..]) * dk, zero));
+            // box tests lower tmin by the cull slack (`Row::TminBox`).
+            back = back.max(S::F::select(m, grp.get(Row::Slack) * dk, zero));
             sk.store(&mut self.l_origin[b..]);
             dk.store(&mut self.adk[b..]);
         }
@@ -212,7 +211,7 @@ impl Frustum {
             let b = g * S::LANES;
             let lo = s.load(&self.l_origin[b..]) - skmin;
             lo.store(&mut self.l_origin[b..]);
-            let e = lo + s.load(&r.tmax[b..]) * s.load(&self.adk[b..]);
+            let e = lo + r.group(s, g).get(Row::Tmax) * s.load(&self.adk[b..]);
             l_end = l_end.max(S::F::select(s.mask(bits), e, zero));
         }
         let l_end = hmax::<S>(l_end, 0.0);
@@ -230,7 +229,7 @@ impl Frustum {
         }
         let (u_lo, u_hi, v_lo, v_hi);
         if common {
-            let o = [r.ox[fi], r.oy[fi], r.oz[fi]];
+            let o = [r.lane(Row::Ox, fi), r.lane(Row::Oy, fi), r.lane(Row::Oz, fi)];
             (u_lo, u_hi, v_lo, v_hi) = (o[u], o[u], o[v], o[v]);
         } else {
             // Pass 3: crossings with P_near (l = 0) and P_far (l = l_far).
@@ -245,9 +244,11 @@ impl Frustum {
                 let b = g * S::LANES;
                 let m = s.mask(bits);
                 let (dk, lo) = (s.load(&self.adk[b..]), s.load(&self.l_origin[b..]));
-                let (au, av) = (s.load(&ds[u][b..]) / dk, s.load(&ds[v][b..]) / dk);
-                let nu = s.load(&os[u][b..]) - au * lo;
-                let nv = s.load(&os[v][b..]) - av * lo;
+                let grp = r.group(s, g);
+                let (o, d) = (grp.origin(), grp.dir());
+                let (au, av) = (d[u] / dk, d[v] / dk);
+                let nu = o[u] - au * lo;
+                let nv = o[v] - av * lo;
                 let (fu, fv) = (nu + au * lf, nv + av * lf);
                 n0 = n0.min(S::F::select(m, nu, inf));
                 n1 = n1.max(S::F::select(m, nu, ninf));
@@ -372,9 +373,10 @@ impl Frustum {
     }
 
     /// Lowers the far limit to the farthest point any lane of `act` (groups
-    /// `g0..=g1`) can still accept a hit at (its cull distance plus `slack`).
+    /// `g0..=g1`) can still accept a hit at (its cull distance plus its cull
+    /// slack, `Row::Slack` of `world`).
     #[inline(always)]
-    pub fn update_far<S: Simd>(&mut self, s: S, act: &[u32], g0: usize, g1: usize, hits: &Hits, slack: &[f32]) {
+    pub fn update_far<S: Simd>(&mut self, s: S, act: &[u32], g0: usize, g1: usize, hits: &Hits, world: &Soa) {
         self.dirty = false;
         if self.method == Method::Off || !self.dynamic {
             return;
@@ -386,7 +388,7 @@ impl Frustum {
                 continue;
             }
             let b = g * S::LANES;
-            let tc = s.load(&hits.tcull[b..]) + s.load(&slack[b..]);
+            let tc = s.load(&hits.tcull[b..]) + world.group(s, g).get(Row::Slack);
             let e = s.load(&self.l_origin[b..]) + tc * s.load(&self.adk[b..]);
             // NaN (never expected) is kept: the limit then stays static.
             l = l.max(S::F::select(s.mask(bits), e, s.splat(0.0)));

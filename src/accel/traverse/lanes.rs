@@ -30,63 +30,92 @@ pub const MAX_LANES: usize = 16;
 
 /// `(kx, ky, kz)` of the watertight test per permutation id `kz * 2 + swapped`.
 pub const PERMS: [(usize, usize, usize); 6] = [(1, 2, 0), (2, 1, 0), (2, 0, 1), (0, 2, 1), (0, 1, 2), (1, 0, 2)];
-/// `Soa::gperm` of a group whose lanes do not share one permutation.
+/// `Summary::perm` of a group whose lanes do not share one permutation.
 pub const MIXED: u8 = u8::MAX;
 
-/// Rays in structure-of-arrays form with their precomputed constants.
+/// A per-lane value of a [`Soa`]. The rows a box test reads come first,
+/// then the triangle test's, so a group's working set is a few adjacent
+/// cache lines.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Row {
+    Ox,
+    Oy,
+    Oz,
+    /// The reciprocal direction.
+    Ix,
+    Iy,
+    Iz,
+    /// The tmin of box tests, lowered by the cull slack as `single` does (a
+    /// triangle whose true hit lies just before tmin may still come out
+    /// inside the interval).
+    TminBox,
+    /// The TLAS box growth and the cull slack of both levels
+    /// (`Accel::cull_allowance`).
+    Grow,
+    Slack,
+    /// The origin in the watertight test's (kx, ky, kz) order.
+    Okx,
+    Oky,
+    Okz,
+    /// The shear constants of the watertight test.
+    Sx,
+    Sy,
+    Sz,
+    Tmin,
+    Tmax,
+    /// Exact mode: the lane's [`EdgeError`] (rel, abs).
+    EdgeRel,
+    EdgeAbs,
+    Dx,
+    Dy,
+    Dz,
+    /// The shear axis kz, as 0.0, 1.0 or 2.0 (for gathers).
+    Kzf,
+}
+
+impl Row {
+    /// Rows per lane.
+    pub const COUNT: usize = Row::Kzf as usize + 1;
+}
+
+/// What the kernels know of one lane group as a whole.
+#[derive(Clone, Copy, Default)]
+pub struct Summary {
+    /// The permutation all its lanes share, or [`MIXED`].
+    pub perm: u8,
+    /// Lanes with kx == 0, kx == 1, ky == 0, ky == 1, kz == 0, kz == 1.
+    pub perm_bits: [u32; 6],
+    /// Lanes that need the robust slab path (`RayPre::robust`).
+    pub robust: u32,
+}
+
+/// Rays in structure-of-arrays form with their precomputed constants,
+/// stored group by group: group `g` is one block of `Row::COUNT * L` floats
+/// (`L` lanes per group), row `r` at `r * L` in it. A kernel checks the
+/// bounds of a group once ([`Soa::group`]) and reads its rows at fixed
+/// offsets, instead of checking every row's array.
 #[derive(Default)]
 pub struct Soa {
     /// Lanes in use.
     pub n: usize,
     /// Group width this was filled for.
     pub lanes: usize,
-    pub ox: Vec<f32>,
-    pub oy: Vec<f32>,
-    pub oz: Vec<f32>,
-    pub dx: Vec<f32>,
-    pub dy: Vec<f32>,
-    pub dz: Vec<f32>,
-    pub ix: Vec<f32>,
-    pub iy: Vec<f32>,
-    pub iz: Vec<f32>,
-    pub tmin: Vec<f32>,
-    /// Per lane: the tmin of box tests, lowered by the cull slack as
-    /// `single` does (a triangle whose true hit lies just before tmin may
-    /// still come out inside the interval).
-    pub tmin_box: Vec<f32>,
-    pub tmax: Vec<f32>,
-    /// Origin components in the watertight test's (kx, ky, kz) order.
-    pub okx: Vec<f32>,
-    pub oky: Vec<f32>,
-    pub okz: Vec<f32>,
-    pub sx: Vec<f32>,
-    pub sy: Vec<f32>,
-    pub sz: Vec<f32>,
+    /// The rows, group by group.
+    rows: Vec<f32>,
     /// Permutation id per lane (see [`PERMS`]).
     pub perm: Vec<u8>,
-    /// The shear axis kz per lane, as 0.0, 1.0 or 2.0 (for gathers).
-    pub kzf: Vec<f32>,
-    /// Per group: the permutation all its lanes share, or [`MIXED`].
-    pub gperm: Vec<u8>,
-    /// Per group: lanes with kx == 0, kx == 1, ky == 0, ky == 1, kz == 0, kz == 1.
-    pub perm_bits: Vec<[u32; 6]>,
-    /// Per group: lanes that need the robust slab path (`RayPre::robust`).
-    pub robust: Vec<u32>,
-    /// Some lane does.
+    /// Per group.
+    pub summary: Vec<Summary>,
+    /// Some lane needs the robust slab path.
     pub any_robust: bool,
-    /// Per lane: the TLAS box growth and the cull slack of both levels
-    /// (`Accel::cull_allowance`).
-    pub grow: Vec<f32>,
-    pub slack: Vec<f32>,
-    /// Largest `grow` of the lanes.
+    /// Largest [`Row::Grow`] of the lanes.
     pub grow_max: f32,
     /// Sum of the directions of the lanes filled (child ordering, frustum axis).
     pub dir_sum: Vec3,
     /// Exact mode: the triangle tests report doubtful answers, with each
-    /// lane's [`EdgeError`] (`edge_rel`, `edge_abs`). Set before filling.
+    /// lane's [`EdgeError`] ([`Row::EdgeRel`], [`Row::EdgeAbs`]). Set before
+    /// filling.
     pub exact: bool,
-    pub edge_rel: Vec<f32>,
-    pub edge_abs: Vec<f32>,
     /// Exact mode: each lane's world-space ray, and the space the lanes'
     /// rays are in, for settling a doubtful test in f64 on the spot as the
     /// reference computes it (`crate::exact::settle`).
@@ -94,48 +123,60 @@ pub struct Soa {
     pub space: Space,
 }
 
+/// The rows and summary of one lane group of a [`Soa`], bounds-checked once.
+#[derive(Clone, Copy)]
+pub struct Group<'a, S: Simd> {
+    s: S,
+    /// Exactly `Row::COUNT * S::LANES` floats, so every row's load at its
+    /// constant offset is in bounds by construction (no check left).
+    rows: &'a [f32],
+    pub summary: &'a Summary,
+}
+
+impl<S: Simd> Group<'_, S> {
+    /// The lanes of `row`.
+    #[inline(always)]
+    pub fn get(&self, row: Row) -> S::F {
+        self.s.load(&self.rows[row as usize * S::LANES..])
+    }
+
+    /// The origins and the directions.
+    #[inline(always)]
+    pub fn origin(&self) -> [S::F; 3] {
+        [self.get(Row::Ox), self.get(Row::Oy), self.get(Row::Oz)]
+    }
+
+    #[inline(always)]
+    pub fn dir(&self) -> [S::F; 3] {
+        [self.get(Row::Dx), self.get(Row::Dy), self.get(Row::Dz)]
+    }
+}
+
+/// One lane group's rows, for filling.
+struct GroupMut<'a, S: Simd> {
+    rows: &'a mut [f32],
+    _s: S,
+}
+
+impl<S: Simd> GroupMut<'_, S> {
+    #[inline(always)]
+    fn set(&mut self, row: Row, v: S::F) {
+        v.store(&mut self.rows[row as usize * S::LANES..]);
+    }
+}
+
 impl Soa {
+    /// Room for `n` lanes in groups of `lanes`. The rows keep what they
+    /// held (not cleared: a fill writes every row it and the kernels read,
+    /// for every group it fills, and clearing was a tenth of a packet's cost).
     fn resize(&mut self, n: usize, lanes: usize) {
         let cap = n.div_ceil(MAX_LANES) * MAX_LANES + MAX_LANES;
         let groups = cap / lanes;
         self.n = n;
         self.lanes = lanes;
-        for v in [
-            &mut self.ox,
-            &mut self.oy,
-            &mut self.oz,
-            &mut self.dx,
-            &mut self.dy,
-            &mut self.dz,
-            &mut self.ix,
-            &mut self.iy,
-            &mut self.iz,
-            &mut self.tmin,
-            &mut self.tmin_box,
-            &mut self.tmax,
-            &mut self.okx,
-            &mut self.oky,
-            &mut self.okz,
-            &mut self.sx,
-            &mut self.sy,
-            &mut self.sz,
-            &mut self.grow,
-            &mut self.slack,
-            &mut self.kzf,
-            &mut self.edge_rel,
-            &mut self.edge_abs,
-        ] {
-            v.clear();
-            v.resize(cap, 0.0);
-        }
-        self.perm.clear();
+        self.rows.resize(cap * Row::COUNT, 0.0);
         self.perm.resize(cap, 0);
-        self.gperm.clear();
-        self.gperm.resize(groups, 0);
-        self.perm_bits.clear();
-        self.perm_bits.resize(groups, [0; 6]);
-        self.robust.clear();
-        self.robust.resize(groups, 0);
+        self.summary.resize(groups, Summary::default());
         self.dir_sum = Vec3::ZERO;
         self.grow_max = 0.0;
         self.any_robust = false;
@@ -144,8 +185,8 @@ impl Soa {
     /// Exact mode: room for every lane's world ray (the scratch may have
     /// been sized by a batch without exact mode).
     fn resize_world_rays(&mut self) {
-        if self.exact && self.world_rays.len() != self.ox.len() {
-            self.world_rays.resize(self.ox.len(), Ray::new(Vec3::ZERO, Vec3::Z, 0.0, 0.0));
+        if self.exact && self.world_rays.len() != self.perm.len() {
+            self.world_rays.resize(self.perm.len(), Ray::new(Vec3::ZERO, Vec3::Z, 0.0, 0.0));
         }
     }
 
@@ -153,6 +194,65 @@ impl Soa {
     #[inline]
     pub fn groups(&self) -> usize {
         self.n.div_ceil(self.lanes)
+    }
+
+    /// Lanes the rows have room for (a multiple of any group width).
+    #[inline]
+    pub fn capacity(&self) -> usize {
+        self.perm.len()
+    }
+
+    /// Groups the rows have room for.
+    #[inline]
+    pub fn group_capacity(&self) -> usize {
+        self.summary.len()
+    }
+
+    /// Group `g` (of `S::LANES` lanes: the width this was filled for).
+    #[inline(always)]
+    pub fn group<S: Simd>(&self, s: S, g: usize) -> Group<'_, S> {
+        debug_assert_eq!(self.lanes, S::LANES, "filled for another width");
+        let size = Row::COUNT * S::LANES;
+        Group { s, rows: &self.rows[g * size..][..size], summary: &self.summary[g] }
+    }
+
+    #[inline(always)]
+    fn group_mut<S: Simd>(&mut self, s: S, g: usize) -> GroupMut<'_, S> {
+        debug_assert_eq!(self.lanes, S::LANES, "filled for another width");
+        let size = Row::COUNT * S::LANES;
+        GroupMut { rows: &mut self.rows[g * size..][..size], _s: s }
+    }
+
+    /// Where lane `i`'s `row` is stored.
+    #[inline]
+    fn at(&self, row: Row, i: usize) -> usize {
+        let l = self.lanes;
+        (i / l * Row::COUNT + row as usize) * l + i % l
+    }
+
+    /// Lane `i`'s `row` (scalar paths).
+    #[inline]
+    pub fn lane(&self, row: Row, i: usize) -> f32 {
+        self.rows[self.at(row, i)]
+    }
+
+    /// `rows` of the lanes `lanes[..S::LANES]`, gathered.
+    #[inline(always)]
+    pub fn gather<S: Simd, const K: usize>(&self, s: S, rows: [Row; K], lanes: &[u32]) -> [S::F; K] {
+        debug_assert_eq!(self.lanes, S::LANES, "filled for another width");
+        let l = S::LANES;
+        // Each lane's index in its group's first row.
+        let mut idx = [0u32; MAX_LANES];
+        for (d, &i) in idx.iter_mut().zip(&lanes[..l]) {
+            let i = i as usize;
+            *d = (i / l * Row::COUNT * l + i % l) as u32;
+        }
+        // A loop, not `map`: closures do not inherit target features.
+        let mut out = [s.splat(0.0); K];
+        for (o, row) in out.iter_mut().zip(rows) {
+            *o = s.gather(&self.rows[row as usize * l..], &idx);
+        }
+        out
     }
 
     /// Fills lanes with `rays[order[i]]` (all rays when `order` is None) in
@@ -176,13 +276,16 @@ impl Soa {
         self.resize(n, lanes);
         self.resize_world_rays();
         self.space = Space::default();
-        let groups = self.gperm.len();
         alive.clear();
-        alive.resize(groups, 0);
-        hits.reset(self.ox.len());
+        alive.resize(self.group_capacity(), 0);
+        hits.reset(self.capacity());
         let mut sum = Vec3::ZERO;
+        // The rows a ray gives, in this order.
+        use Row::*;
+        const GIVEN: [Row; 13] = [Ox, Oy, Oz, Dx, Dy, Dz, Tmin, Tmax, Grow, Slack, TminBox, EdgeRel, EdgeAbs];
         for g in 0..n.div_ceil(lanes) {
-            let mut f = [[0f32; MAX_LANES]; 8];
+            // The group's rows as the rays give them (dead lanes: zero).
+            let mut f = [[0f32; MAX_LANES]; GIVEN.len()];
             let mut bits = 0u32;
             for k in 0..lanes.min(n - g * lanes) {
                 let i = g * lanes + k;
@@ -194,27 +297,30 @@ impl Soa {
                 }
                 bits |= 1 << k;
                 let (o, d) = (ray.origin, ray.dir);
-                (f[0][k], f[1][k], f[2][k], f[3][k], f[4][k], f[5][k]) = (o.x, o.y, o.z, d.x, d.y, d.z);
-                (f[6][k], f[7][k]) = (ray.tmin, ray.tmax);
                 sum += d;
                 hits.t[i] = ray.tmax;
                 hits.tcull[i] = pad_up(ray.tmax);
                 let (grow, slack) = accel.cull_allowance(ray);
-                if tlas {
-                    self.grow[i] = grow;
-                    self.grow_max = self.grow_max.max(grow);
-                }
-                self.slack[i] = slack;
-                self.tmin_box[i] = ray.tmin - slack;
+                let grow = if tlas { grow } else { 0.0 };
+                self.grow_max = self.grow_max.max(grow);
+                let (rel, abs) = if self.exact { (EdgeError::WORLD.rel, EdgeError::WORLD.abs) } else { (0.0, 0.0) };
                 if self.exact {
-                    (self.edge_rel[i], self.edge_abs[i]) = (EdgeError::WORLD.rel, EdgeError::WORLD.abs);
                     self.world_rays[i] = *ray;
+                }
+                let given = [o.x, o.y, o.z, d.x, d.y, d.z, ray.tmin, ray.tmax, grow, slack, ray.tmin - slack, rel, abs];
+                for (row, x) in f.iter_mut().zip(given) {
+                    row[k] = x;
                 }
             }
             alive[g] = bits;
-            let o = [s.load(&f[0]), s.load(&f[1]), s.load(&f[2])];
-            let d = [s.load(&f[3]), s.load(&f[4]), s.load(&f[5])];
-            precompute(s, self, g, o, d, s.load(&f[6]), s.load(&f[7]), bits);
+            let [o0, o1, o2, d0, d1, d2, tmin, tmax, rest @ ..] = &f;
+            let o = [s.load(o0), s.load(o1), s.load(o2)];
+            let d = [s.load(d0), s.load(d1), s.load(d2)];
+            precompute(s, self, g, o, d, s.load(tmin), s.load(tmax), bits);
+            let mut grp = self.group_mut(s, g);
+            for (&row, x) in GIVEN[8..].iter().zip(rest) {
+                grp.set(row, s.load(x));
+            }
         }
         self.dir_sum = sum;
     }
@@ -226,7 +332,7 @@ impl Soa {
     #[inline(always)]
     pub fn fill_object<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, act: &[u32], g0: usize, g1: usize) {
         self.exact = world.exact;
-        if self.n != world.n || self.lanes != S::LANES || self.ox.len() != world.ox.len() {
+        if self.n != world.n || self.lanes != S::LANES || self.capacity() != world.capacity() {
             self.resize(world.n, S::LANES);
         }
         self.resize_world_rays();
@@ -236,21 +342,27 @@ impl Soa {
         let m = &inst.world_to_object;
         let (xa, ya, za, t) = (m.matrix3.x_axis, m.matrix3.y_axis, m.matrix3.z_axis, m.translation);
         for g in g0..=g1 {
-            let b = g * S::LANES;
-            let (ox, oy, oz) = (s.load(&world.ox[b..]), s.load(&world.oy[b..]), s.load(&world.oz[b..]));
-            let (dx, dy, dz) = (s.load(&world.dx[b..]), s.load(&world.dy[b..]), s.load(&world.dz[b..]));
+            let w = world.group(s, g);
+            let ([ox, oy, oz], [dx, dy, dz]) = (w.origin(), w.dir());
             let mut o = [ox; 3];
-            let mut d = [dx; 3];
             for c in 0..3 {
                 o[c] = s.splat(xa[c]) * ox + s.splat(ya[c]) * oy + s.splat(za[c]) * oz + s.splat(t[c]);
-                d[c] = s.splat(xa[c]) * dx + s.splat(ya[c]) * dy + s.splat(za[c]) * dz;
             }
-            let (tmin, tmax) = (s.load(&world.tmin[b..]), s.load(&world.tmax[b..]));
-            precompute(s, self, g, o, d, tmin, tmax, act[g]);
-            s.load(&world.slack[b..]).store(&mut self.slack[b..]);
-            s.load(&world.tmin_box[b..]).store(&mut self.tmin_box[b..]);
+            if inst.translation && w.summary.robust & act[g] == 0 {
+                translate(s, self, world, g, o, act[g]);
+            } else {
+                let mut d = [dx; 3];
+                for c in 0..3 {
+                    d[c] = s.splat(xa[c]) * dx + s.splat(ya[c]) * dy + s.splat(za[c]) * dz;
+                }
+                precompute(s, self, g, o, d, w.get(Row::Tmin), w.get(Row::Tmax), act[g]);
+            }
+            let mut grp = self.group_mut(s, g);
+            grp.set(Row::Slack, w.get(Row::Slack));
+            grp.set(Row::TminBox, w.get(Row::TminBox));
             if self.exact {
-                self.set_exact(s, inst, b, [ox, oy, oz]);
+                self.set_exact(s, inst, g, [ox, oy, oz]);
+                let b = g * S::LANES;
                 self.world_rays[b..b + S::LANES].copy_from_slice(&world.world_rays[b..b + S::LANES]);
             }
         }
@@ -276,9 +388,9 @@ impl Soa {
             let cnt = S::LANES.min(n - b);
             let mut idx = [lanes[b]; MAX_LANES];
             idx[..cnt].copy_from_slice(&lanes[b..b + cnt]);
-            let w = world;
-            let [ox, oy, oz, dx, dy, dz, tmin, tmax, slack, tmin_box] = s
-                .gather_many([&w.ox, &w.oy, &w.oz, &w.dx, &w.dy, &w.dz, &w.tmin, &w.tmax, &w.slack, &w.tmin_box], &idx);
+            use Row::*;
+            let rows = [Ox, Oy, Oz, Dx, Dy, Dz, Tmin, Tmax, Slack, TminBox];
+            let [ox, oy, oz, dx, dy, dz, tmin, tmax, slack, tmin_box] = world.gather(s, rows, &idx);
             let mut o = [ox, oy, oz];
             let mut d = [dx, dy, dz];
             if !inst.identity {
@@ -289,10 +401,11 @@ impl Soa {
             }
             let act = if cnt >= 32 { u32::MAX } else { (1u32 << cnt) - 1 };
             precompute(s, self, g, o, d, tmin, tmax, act);
-            slack.store(&mut self.slack[b..]);
-            tmin_box.store(&mut self.tmin_box[b..]);
+            let mut grp = self.group_mut(s, g);
+            grp.set(Slack, slack);
+            grp.set(TminBox, tmin_box);
             if self.exact {
-                self.set_exact(s, inst, b, [ox, oy, oz]);
+                self.set_exact(s, inst, g, [ox, oy, oz]);
                 for (k, &i) in lanes[b..b + cnt].iter().enumerate() {
                     self.world_rays[b + k] = world.world_rays[i as usize];
                 }
@@ -301,11 +414,11 @@ impl Soa {
         self.dir_sum = inst.world_to_object.transform_vector3(world.dir_sum);
     }
 
-    /// Exact mode: the [`EdgeError`] in `inst`'s space of the lanes of the
-    /// group at `b`, whose world origins are `o`: `EdgeError::object` lane
-    /// by lane, with the same operations.
+    /// Exact mode: the [`EdgeError`] in `inst`'s space of the lanes of group
+    /// `g`, whose world origins are `o`: `EdgeError::object` lane by lane,
+    /// with the same operations.
     #[inline(always)]
-    fn set_exact<S: Simd>(&mut self, s: S, inst: &AccelInstance, b: usize, o: [S::F; 3]) {
+    fn set_exact<S: Simd>(&mut self, s: S, inst: &AccelInstance, g: usize, o: [S::F; 3]) {
         let (rel, abs) = if inst.identity {
             (s.splat(EdgeError::WORLD.rel), s.splat(EdgeError::WORLD.abs))
         } else {
@@ -316,28 +429,30 @@ impl Soa {
             let (finite, inf) = (abs.lt(s.splat(f32::INFINITY)), s.splat(f32::INFINITY));
             (S::F::select(finite, s.splat(e.rel), inf), S::F::select(finite, abs, inf))
         };
-        rel.store(&mut self.edge_rel[b..]);
-        abs.store(&mut self.edge_abs[b..]);
+        let mut grp = self.group_mut(s, g);
+        grp.set(Row::EdgeRel, rel);
+        grp.set(Row::EdgeAbs, abs);
     }
 
     /// The scalar constants of lane `i` (for scalar fallbacks).
     pub fn pre(&self, i: usize) -> RayPre {
         let p = PERMS[self.perm[i] as usize];
-        let inv_dir = Vec3::new(self.ix[i], self.iy[i], self.iz[i]);
+        let lane = |row: Row| self.lane(row, i);
+        let inv_dir = Vec3::new(lane(Row::Ix), lane(Row::Iy), lane(Row::Iz));
         RayPre {
-            origin: Vec3::new(self.ox[i], self.oy[i], self.oz[i]),
-            dir: Vec3::new(self.dx[i], self.dy[i], self.dz[i]),
+            origin: Vec3::new(lane(Row::Ox), lane(Row::Oy), lane(Row::Oz)),
+            dir: Vec3::new(lane(Row::Dx), lane(Row::Dy), lane(Row::Dz)),
             inv_dir,
-            tmin: self.tmin[i],
-            tmax: self.tmax[i],
+            tmin: lane(Row::Tmin),
+            tmax: lane(Row::Tmax),
             kx: p.0,
             ky: p.1,
             kz: p.2,
-            sx: self.sx[i],
-            sy: self.sy[i],
-            sz: self.sz[i],
+            sx: lane(Row::Sx),
+            sy: lane(Row::Sy),
+            sz: lane(Row::Sz),
             robust: !inv_dir.is_finite(),
-            edge: self.exact.then(|| EdgeError { rel: self.edge_rel[i], abs: self.edge_abs[i] }),
+            edge: self.exact.then(|| EdgeError { rel: lane(Row::EdgeRel), abs: lane(Row::EdgeAbs) }),
         }
     }
 }
@@ -371,46 +486,73 @@ fn precompute<S: Simd>(s: S, r: &mut Soa, g: usize, o: [S::F; 3], d: [S::F; 3], 
     let dky = pick3::<S>(ky0, ky1, &d);
     let inv = [one / d[0], one / d[1], one / d[2]];
     // (No closures in SIMD code: they would not inherit the target features.)
-    o[0].store(&mut r.ox[b..]);
-    o[1].store(&mut r.oy[b..]);
-    o[2].store(&mut r.oz[b..]);
-    d[0].store(&mut r.dx[b..]);
-    d[1].store(&mut r.dy[b..]);
-    d[2].store(&mut r.dz[b..]);
-    inv[0].store(&mut r.ix[b..]);
-    inv[1].store(&mut r.iy[b..]);
-    inv[2].store(&mut r.iz[b..]);
-    tmin.store(&mut r.tmin[b..]);
-    tmax.store(&mut r.tmax[b..]);
-    pick3::<S>(kx0, kx1, &o).store(&mut r.okx[b..]);
-    pick3::<S>(ky0, ky1, &o).store(&mut r.oky[b..]);
-    pick3::<S>(m0, m1, &o).store(&mut r.okz[b..]);
-    (dkx / dkz).store(&mut r.sx[b..]);
-    (dky / dkz).store(&mut r.sy[b..]);
-    (one / dkz).store(&mut r.sz[b..]);
-    S::F::select(m0, zero, S::F::select(m1, one, s.splat(2.0))).store(&mut r.kzf[b..]);
+    let mut grp = r.group_mut(s, g);
+    grp.set(Row::Ox, o[0]);
+    grp.set(Row::Oy, o[1]);
+    grp.set(Row::Oz, o[2]);
+    grp.set(Row::Dx, d[0]);
+    grp.set(Row::Dy, d[1]);
+    grp.set(Row::Dz, d[2]);
+    grp.set(Row::Ix, inv[0]);
+    grp.set(Row::Iy, inv[1]);
+    grp.set(Row::Iz, inv[2]);
+    grp.set(Row::Tmin, tmin);
+    grp.set(Row::Tmax, tmax);
+    grp.set(Row::Okx, pick3::<S>(kx0, kx1, &o));
+    grp.set(Row::Oky, pick3::<S>(ky0, ky1, &o));
+    grp.set(Row::Okz, pick3::<S>(m0, m1, &o));
+    grp.set(Row::Sx, dkx / dkz);
+    grp.set(Row::Sy, dky / dkz);
+    grp.set(Row::Sz, one / dkz);
+    grp.set(Row::Kzf, S::F::select(m0, zero, S::F::select(m1, one, s.splat(2.0))));
     let finite = inv[0].abs().lt(inf) & inv[1].abs().lt(inf) & inv[2].abs().lt(inf);
-    r.robust[g] = (!finite).bits() & act;
-    r.any_robust |= r.robust[g] != 0;
-    r.perm_bits[g] = [kx0.bits(), kx1.bits(), ky0.bits(), ky1.bits(), m0.bits(), m1.bits()];
-    for k in 0..S::LANES {
-        let kz = if m0.bits() & (1 << k) != 0 {
-            0
-        } else if m1.bits() & (1 << k) != 0 {
-            1
-        } else {
-            2
-        };
-        r.perm[b + k] = (kz * 2 + usize::from(sw.bits() & (1 << k) != 0)) as u8;
+    let robust = (!finite).bits() & act;
+    r.any_robust |= robust != 0;
+    // Per lane kz * 2 + swapped (m0, m1, m2 are exclusive: kz = m1 + 2 m2).
+    let (b1, b2, bs) = (m1.bits(), m2.bits(), sw.bits());
+    let perm = &mut r.perm[b..b + S::LANES];
+    for (k, p) in perm.iter_mut().enumerate() {
+        *p = ((((b1 >> k) & 1) << 1) | (((b2 >> k) & 1) << 2) | ((bs >> k) & 1)) as u8;
     }
     let uniform = |bits: u32| bits & act == 0 || bits & act == act;
-    r.gperm[g] = if act == 0 {
+    let shared = if act == 0 {
         0
     } else if uniform(m0.bits()) && uniform(m1.bits()) && uniform(sw.bits()) {
-        r.perm[b + act.trailing_zeros() as usize]
+        perm[act.trailing_zeros() as usize]
     } else {
         MIXED
     };
+    let perm_bits = [kx0.bits(), kx1.bits(), ky0.bits(), ky1.bits(), m0.bits(), m1.bits()];
+    r.summary[g] = Summary { perm: shared, perm_bits, robust };
+}
+
+/// [`precompute`] of group `g` of `world` moved into the object space of a
+/// translation (new origins `o`), for lanes `act` whose reciprocals are all
+/// finite: `transform_vector3` maps such a direction to itself bit for bit
+/// (`AccelInstance::object_pre` says why), so every row that depends on the
+/// direction alone is the world's, copied; only the origins are new.
+#[inline(always)]
+fn translate<S: Simd>(s: S, r: &mut Soa, world: &Soa, g: usize, o: [S::F; 3], act: u32) {
+    let w = world.group(s, g);
+    let pb = w.summary.perm_bits;
+    let (kx0, kx1, ky0, ky1, m0, m1) =
+        (s.mask(pb[0]), s.mask(pb[1]), s.mask(pb[2]), s.mask(pb[3]), s.mask(pb[4]), s.mask(pb[5]));
+    let mut grp = r.group_mut(s, g);
+    use Row::*;
+    for row in [Dx, Dy, Dz, Ix, Iy, Iz, Sx, Sy, Sz, Kzf, Tmin, Tmax] {
+        grp.set(row, w.get(row));
+    }
+    grp.set(Ox, o[0]);
+    grp.set(Oy, o[1]);
+    grp.set(Oz, o[2]);
+    grp.set(Okx, pick3::<S>(kx0, kx1, &o));
+    grp.set(Oky, pick3::<S>(ky0, ky1, &o));
+    grp.set(Okz, pick3::<S>(m0, m1, &o));
+    let b = g * S::LANES;
+    r.perm[b..b + S::LANES].copy_from_slice(&world.perm[b..b + S::LANES]);
+    // The world's shared permutation was taken over a superset of `act`
+    // (lanes only retire), so it still holds for `act`.
+    r.summary[g] = Summary { robust: w.summary.robust & act, ..*w.summary };
 }
 
 /// Per-lane results: the closest hit so far (or occlusion) and the cull distance.
@@ -489,6 +631,39 @@ impl Hits {
         }
     }
 
+    /// Counts one node visit for every lane set in `act[g]` of the groups
+    /// `g0..=g1`: one branch when work is not tracked, the count out of line.
+    #[inline(always)]
+    pub fn count_nodes_in(&mut self, act: &[u32], g0: usize, g1: usize, lanes: usize) {
+        if self.track {
+            self.add_nodes_in(act, g0, g1, lanes);
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn add_nodes_in(&mut self, act: &[u32], g0: usize, g1: usize, lanes: usize) {
+        for (g, &bits) in act.iter().enumerate().take(g1 + 1).skip(g0) {
+            add_bits(&mut self.nodes, g * lanes, bits, 1);
+        }
+    }
+
+    /// Counts one node visit for every lane in `idx` (as [`Hits::count_nodes_in`]).
+    #[inline(always)]
+    pub fn count_nodes_of(&mut self, idx: &[u32]) {
+        if self.track {
+            self.add_nodes_of(idx);
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn add_nodes_of(&mut self, idx: &[u32]) {
+        for &i in idx {
+            self.nodes[i as usize] += 1;
+        }
+    }
+
     /// Counts `n` triangle tests for every lane set in `bits` of group `g`.
     #[inline(always)]
     pub fn count_tris(&mut self, g: usize, lanes: usize, bits: u32, n: u32) {
@@ -518,48 +693,42 @@ pub fn for_bits(mut bits: u32, mut f: impl FnMut(usize)) {
 
 // ---------------------------------------------------------------- slab
 
-/// The slab test of the lanes of group `g` against `node` with per-lane
+/// The slab test of the lanes of group `r` against `node` with per-lane
 /// cull distances `tcull`: the lanes that enter it, and their entry
-/// distances. Per lane exactly [`super::slab`].
+/// distances. Per lane exactly [`super::slab`], from [`Row::TminBox`].
 ///
 /// With `grow`, the box is first grown by a per-lane amount on every side,
 /// as `tlas::grown` does (the TLAS allowance of `Accel::cull_allowance`).
-/// `tmin` is the per-lane array of box-test tmin (`Soa::tmin_box`).
 ///
 /// `depth`: a BLAS box, tested as [`super::slab_depth`] (distance culling by
 /// the entry along each lane's shear axis kz); else as [`super::slab`].
 #[inline(always)]
 pub fn slab_group<S: Simd>(
     s: S,
-    r: &Soa,
-    g: usize,
+    r: &Group<S>,
     node: &Node,
-    tmin: &[f32],
     tcull: S::F,
     grow: Option<S::F>,
     depth: bool,
 ) -> (S::M, S::F) {
-    slab_group_box(s, r, g, node.min, node.max, tmin, tcull, grow, depth)
+    slab_group_box(s, r, node.min, node.max, tcull, grow, depth)
 }
 
 /// [`slab_group`] of the box `lo`..`hi` (a child slot of a wide node).
 #[inline(always)]
 pub fn slab_group_box<S: Simd>(
     s: S,
-    r: &Soa,
-    g: usize,
+    r: &Group<S>,
     lo: [f32; 3],
     hi: [f32; 3],
-    tmin: &[f32],
     tcull: S::F,
     grow: Option<S::F>,
     depth: bool,
 ) -> (S::M, S::F) {
-    let b = g * S::LANES;
-    let o = [s.load(&r.ox[b..]), s.load(&r.oy[b..]), s.load(&r.oz[b..])];
-    let inv = [s.load(&r.ix[b..]), s.load(&r.iy[b..]), s.load(&r.iz[b..])];
-    let kz = if depth { Some((s.mask(r.perm_bits[g][4]), s.mask(r.perm_bits[g][5]))) } else { None };
-    slab_core(s, o, inv, s.load(&tmin[b..]), r.robust[g], lo, hi, tcull, grow, kz)
+    let inv = [r.get(Row::Ix), r.get(Row::Iy), r.get(Row::Iz)];
+    let pb = &r.summary.perm_bits;
+    let kz = if depth { Some((s.mask(pb[4]), s.mask(pb[5]))) } else { None };
+    slab_core(s, r.origin(), inv, r.get(Row::TminBox), r.summary.robust, lo, hi, tcull, grow, kz)
 }
 
 /// As [`slab_group`] for the lanes `idx[..LANES]` of `r` (gathered).
@@ -569,19 +738,18 @@ pub fn slab_gather<S: Simd>(
     r: &Soa,
     idx: &[u32],
     node: &Node,
-    tmin: &[f32],
     tcull: S::F,
     grow: Option<S::F>,
     depth: bool,
 ) -> (S::M, S::F) {
-    let [ox, oy, oz, ix, iy, iz, tmin, kzf] =
-        s.gather_many([&r.ox, &r.oy, &r.oz, &r.ix, &r.iy, &r.iz, tmin, &r.kzf], idx);
+    use Row::*;
+    let [ox, oy, oz, ix, iy, iz, tmin, kzf] = r.gather(s, [Ox, Oy, Oz, Ix, Iy, Iz, TminBox, Kzf], idx);
     let kz = if depth { Some((kzf.eq(s.splat(0.0)), kzf.eq(s.splat(1.0)))) } else { None };
     let mut robust = 0;
     if r.any_robust {
         for (k, &i) in idx[..S::LANES].iter().enumerate() {
             let (g, l) = (i as usize / S::LANES, i as usize % S::LANES);
-            robust |= ((r.robust[g] >> l) & 1) << k;
+            robust |= ((r.summary[g].robust >> l) & 1) << k;
         }
     }
     slab_core(s, [ox, oy, oz], [ix, iy, iz], tmin, robust, node.min, node.max, tcull, grow, kz)
@@ -655,18 +823,18 @@ struct GroupRay<F> {
 }
 
 impl<F: Float> GroupRay<F> {
-    /// The constants of group `b..`; `EXACT`: with the lanes' `EdgeError`.
+    /// The constants of group `r`; `EXACT`: with the lanes' `EdgeError`.
     #[inline(always)]
-    fn load<S: Simd<F = F>, const EXACT: bool>(s: S, r: &Soa, b: usize) -> GroupRay<F> {
+    fn load<S: Simd<F = F>, const EXACT: bool>(s: S, r: &Group<S>) -> GroupRay<F> {
         GroupRay {
-            okx: s.load(&r.okx[b..]),
-            oky: s.load(&r.oky[b..]),
-            okz: s.load(&r.okz[b..]),
-            sx: s.load(&r.sx[b..]),
-            sy: s.load(&r.sy[b..]),
-            sz: s.load(&r.sz[b..]),
-            tmin: s.load(&r.tmin[b..]),
-            edge: if EXACT { [s.load(&r.edge_rel[b..]), s.load(&r.edge_abs[b..])] } else { [s.splat(0.0); 2] },
+            okx: r.get(Row::Okx),
+            oky: r.get(Row::Oky),
+            okz: r.get(Row::Okz),
+            sx: r.get(Row::Sx),
+            sy: r.get(Row::Sy),
+            sz: r.get(Row::Sz),
+            tmin: r.get(Row::Tmin),
+            edge: if EXACT { [r.get(Row::EdgeRel), r.get(Row::EdgeAbs)] } else { [s.splat(0.0); 2] },
         }
     }
 }
@@ -976,11 +1144,12 @@ fn leaf_closest_as<S: Simd, const EXACT: bool>(
     h: &mut Hits,
 ) -> u32 {
     let b = g * S::LANES;
-    let ray = GroupRay::load::<S, EXACT>(s, r, b);
+    let grp = r.group(s, g);
+    let ray = GroupRay::load::<S, EXACT>(s, &grp);
     let act = s.mask(active);
-    match r.gperm[g] {
+    match grp.summary.perm {
         MIXED => {
-            let p = Mixed::of(s, &r.perm_bits[g]);
+            let p = Mixed::of(s, &grp.summary.perm_bits);
             leaf_closest_with::<S, _, EXACT>(s, &p, r, &ray, b, act, accel, blas, inst, first, count, h)
         }
         id => {
@@ -1141,13 +1310,14 @@ fn leaf_any_as<S: Simd, const EXACT: bool>(
     h: &mut Hits,
 ) -> u32 {
     let b = g * S::LANES;
-    let ray = GroupRay::load::<S, EXACT>(s, r, b);
-    let tmax = s.load(&r.tmax[b..]);
+    let grp = r.group(s, g);
+    let ray = GroupRay::load::<S, EXACT>(s, &grp);
+    let tmax = grp.get(Row::Tmax);
     // Exact mode: lanes flagged already are not settled (nor counted) again.
     let mut uncertain = if EXACT { flagged(h, b, S::LANES) } else { 0 };
-    let found = match r.gperm[g] {
+    let found = match grp.summary.perm {
         MIXED => {
-            let p = Mixed::of(s, &r.perm_bits[g]);
+            let p = Mixed::of(s, &grp.summary.perm_bits);
             leaf_any_with::<S, _, EXACT>(s, &p, r, b, &ray, tmax, active, accel, blas, first, count, &mut uncertain)
         }
         id => {
@@ -1273,7 +1443,10 @@ mod tests {
             world.resize(rays.len(), Soft8::LANES);
             world.resize_world_rays();
             for (i, r) in rays.iter().enumerate() {
-                (world.ox[i], world.oy[i], world.oz[i]) = (r.origin.x, r.origin.y, r.origin.z);
+                for (row, x) in [(Row::Ox, r.origin.x), (Row::Oy, r.origin.y), (Row::Oz, r.origin.z)] {
+                    let at = world.at(row, i);
+                    world.rows[at] = x;
+                }
                 world.world_rays[i] = *r;
             }
             let mut object = Soa::default();
@@ -1282,7 +1455,7 @@ mod tests {
             for (i, r) in rays.iter().enumerate() {
                 let e = EdgeError::object(&inst, r.origin);
                 assert_eq!(
-                    (object.edge_rel[i].to_bits(), object.edge_abs[i].to_bits()),
+                    (object.lane(Row::EdgeRel, i).to_bits(), object.lane(Row::EdgeAbs, i).to_bits()),
                     (e.rel.to_bits(), e.abs.to_bits())
                 );
                 assert_eq!(object.world_rays[i], *r);
@@ -1290,5 +1463,50 @@ mod tests {
             }
         }
         assert!(overflowed > 0 && overflowed < rays.len(), "some bounds overflow, not all: {overflowed}");
+    }
+
+    /// The fill of a translated instance, which copies the world lanes'
+    /// direction rows where every reciprocal is finite, gives every lane
+    /// exactly `RayPre::new` of its object-space ray.
+    #[test]
+    fn translated_lanes_have_the_object_rays_constants() {
+        let s = Soft8;
+        let inst = AccelInstance::new(0, Affine3A::from_translation(Vec3::new(-13.7, 4.8, 1.8)), Aabb::EMPTY);
+        assert!(inst.translation && !inst.identity);
+        // Lanes 0..8 have no zero direction component (their rows are
+        // copied), lanes 8..16 some (signed zeros too: recomputed).
+        let rays: Vec<Ray> = (0..16)
+            .map(|i| {
+                let f = i as f32;
+                let d = match i {
+                    0..=7 => Vec3::new(0.3 + f * 0.1, -1.0, 0.1 + f),
+                    9 => Vec3::new(-0.0, -1.0, 0.5),
+                    12 => Vec3::new(1e-40, 0.0, -2.0),
+                    _ => Vec3::new(0.0, f - 10.0, 0.25),
+                };
+                Ray::new(Vec3::new(f * 1.7 - 9.0, f * f * 0.3, -f * 1e3), d, 1e-3 * f, 1e4)
+            })
+            .collect();
+        let mut world = Soa::default();
+        world.resize(rays.len(), Soft8::LANES);
+        for g in 0..world.groups() {
+            let lane = |c: fn(&Ray) -> f32| -> [f32; MAX_LANES] {
+                std::array::from_fn(|k| rays.get(g * 8 + k).map_or(0.0, c))
+            };
+            let o = [lane(|r| r.origin.x), lane(|r| r.origin.y), lane(|r| r.origin.z)].map(|v| s.load(&v));
+            let d = [lane(|r| r.dir.x), lane(|r| r.dir.y), lane(|r| r.dir.z)].map(|v| s.load(&v));
+            let (tmin, tmax) = (s.load(&lane(|r| r.tmin)), s.load(&lane(|r| r.tmax)));
+            precompute(s, &mut world, g, o, d, tmin, tmax, 0xff);
+        }
+        assert_eq!((world.summary[0].robust, world.summary[1].robust != 0), (0, true));
+        let mut object = Soa::default();
+        object.fill_object(s, &world, &inst, &[0xff, 0xff], 0, 1);
+        let bits = |p: RayPre| {
+            let v = [p.origin, p.dir, p.inv_dir].map(|v| v.to_array().map(f32::to_bits));
+            (v, [p.tmin, p.tmax, p.sx, p.sy, p.sz].map(f32::to_bits), [p.kx, p.ky, p.kz], p.robust)
+        };
+        for (i, r) in rays.iter().enumerate() {
+            assert_eq!(bits(object.pre(i)), bits(RayPre::new(&inst.to_object(r))), "lane {i}");
+        }
     }
 }

@@ -18,7 +18,7 @@
 
 use std::cell::RefCell;
 
-use super::lanes::{leaf_any, leaf_closest, slab_group_box, Hits, Soa};
+use super::lanes::{leaf_any, leaf_closest, slab_group_box, Hits, Row, Soa};
 use super::order::Order;
 use super::single::{blas_below, finish_tlas};
 use super::walk8::{walk_packet, PacketVisit};
@@ -198,7 +198,7 @@ impl Packets<'_> {
     #[inline(always)]
     fn tcull<S: Simd>(&self, s: S, g: usize) -> S::F {
         let b = g * S::LANES;
-        s.load(&self.hits.tcull[b..]) + s.load(&self.world.slack[b..])
+        s.load(&self.hits.tcull[b..]) + self.world.group(s, g).get(Row::Slack)
     }
 
     /// Lane `i`'s closest hit so far.
@@ -256,9 +256,8 @@ impl<S: Simd> PacketVisit<S> for TlasLevel<'_, '_> {
 
     #[inline(always)]
     fn test(&self, s: S, lo: [f32; 3], hi: [f32; 3], tcull: S::F) -> (S::M, S::F) {
-        let w = self.p.world;
-        let grow = s.load(&w.grow[self.g * S::LANES..]);
-        slab_group_box(s, w, self.g, lo, hi, &w.tmin_box, tcull, Some(grow), false)
+        let w = self.p.world.group(s, self.g);
+        slab_group_box(s, &w, lo, hi, tcull, Some(w.get(Row::Grow)), false)
     }
 
     #[inline(always)]
@@ -286,7 +285,7 @@ impl<S: Simd> PacketVisit<S> for TlasLevel<'_, '_> {
     fn single(&mut self, s: S, node: ChildRef, lane: usize) -> bool {
         let i = self.g * S::LANES + lane;
         let (w, ray) = (self.p.world, &self.p.rays[self.p.lanes[i] as usize]);
-        let allowance = (w.grow[i], w.slack[i]);
+        let allowance = (w.lane(Row::Grow, i), w.lane(Row::Slack, i));
         let mut hit = self.p.hit(i);
         let mut cost = self.p.cost(i);
         let found = finish_tlas(s, self.p.accel, ray, &w.pre(i), allowance, node, &mut hit, self.any, &mut cost);
@@ -331,8 +330,7 @@ impl<S: Simd> PacketVisit<S> for BlasLevel<'_, '_> {
 
     #[inline(always)]
     fn test(&self, s: S, lo: [f32; 3], hi: [f32; 3], tcull: S::F) -> (S::M, S::F) {
-        let r = self.rays();
-        slab_group_box(s, r, self.g, lo, hi, &r.tmin_box, tcull, None, true)
+        slab_group_box(s, &self.rays().group(s, self.g), lo, hi, tcull, None, true)
     }
 
     #[inline(always)]
@@ -360,7 +358,7 @@ impl<S: Simd> PacketVisit<S> for BlasLevel<'_, '_> {
     fn single(&mut self, s: S, node: ChildRef, lane: usize) -> bool {
         let i = self.g * S::LANES + lane;
         let r = self.rays();
-        let (pre, slack) = (r.pre(i), r.slack[i]);
+        let (pre, slack) = (r.pre(i), r.lane(Row::Slack, i));
         let ray = &self.p.rays[self.p.lanes[i] as usize];
         let mut hit = self.p.hit(i);
         let mut cost = self.p.cost(i);

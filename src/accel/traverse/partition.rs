@@ -22,7 +22,7 @@ use std::cell::RefCell;
 use super::super::build::MAX_DEPTH;
 use super::super::bvh::Node;
 use super::super::triangle::intersect_doubting;
-use super::lanes::{near_first, slab_gather, Hits, Soa, MAX_LANES};
+use super::lanes::{near_first, slab_gather, Hits, Row, Soa, MAX_LANES};
 use super::{alpha_passes_doubting, pad_up, TraceHint};
 use crate::accel::{Accel, Hit, Ray, RayCost};
 use crate::exact::{settle, ClosestHit, Doubted, Settled};
@@ -182,10 +182,10 @@ fn partition<S: Simd>(
         let n = l.min(cnt - i);
         let mut chunk = [idx[i]; MAX_LANES];
         chunk[..n].copy_from_slice(&idx[i..i + n]);
-        let [tc, sl, gr] = s.gather_many([&hits.tcull, &r.slack, &r.grow], &chunk);
-        let tcull = tc + sl;
+        let [sl, gr] = r.gather(s, [Row::Slack, Row::Grow], &chunk);
+        let tcull = s.gather(&hits.tcull, &chunk) + sl;
         let grow = if tlas { Some(gr) } else { None };
-        let (m, _) = slab_gather(s, r, &chunk, node, &r.tmin_box, tcull, grow, !tlas);
+        let (m, _) = slab_gather(s, r, &chunk, node, tcull, grow, !tlas);
         let mut bits = m.bits();
         if let Some(alive) = alive {
             for (k, &lane) in chunk[..n].iter().enumerate() {
@@ -208,14 +208,6 @@ fn partition<S: Simd>(
     out
 }
 
-fn count_nodes(hits: &mut Hits, idx: &[u32]) {
-    if hits.track {
-        for &i in idx {
-            hits.nodes[i as usize] += 1;
-        }
-    }
-}
-
 impl Walk<'_> {
     #[inline(always)]
     fn tlas<S: Simd>(&mut self, s: S, idx: &mut [u32]) {
@@ -236,7 +228,7 @@ impl Walk<'_> {
             if c == 0 {
                 continue;
             }
-            count_nodes(self.hits, &idx[..c]);
+            self.hits.count_nodes_of(&idx[..c]);
             if node.is_leaf() {
                 let first = node.left_first as usize;
                 for &inst in &accel.tlas.instance_ids[first..first + node.count as usize] {
@@ -248,7 +240,7 @@ impl Walk<'_> {
             } else {
                 let w = self.world;
                 let i0 = idx[0] as usize;
-                let dir = glam::Vec3::new(w.dx[i0], w.dy[i0], w.dz[i0]);
+                let dir = glam::Vec3::new(w.lane(Row::Dx, i0), w.lane(Row::Dy, i0), w.lane(Row::Dz, i0));
                 let (near, far) = near_first(nodes, node.left_first, dir);
                 stack[sp] = (far, c as u32);
                 stack[sp + 1] = (near, c as u32);
@@ -281,9 +273,9 @@ impl Walk<'_> {
         self.object.fill_gathered(s, self.world, ai, lanes);
         let h = &mut *self.ohits;
         h.track = self.hits.track;
-        h.resize(self.object.ox.len());
+        h.resize(self.object.capacity());
         self.oalive.clear();
-        self.oalive.resize(self.object.gperm.len(), 0);
+        self.oalive.resize(self.object.group_capacity(), 0);
         self.oidx.clear();
         for (j, &i) in lanes.iter().enumerate() {
             let i = i as usize;
@@ -340,7 +332,7 @@ impl Walk<'_> {
             if c == 0 {
                 continue;
             }
-            count_nodes(self.ohits, &idx[..c]);
+            self.ohits.count_nodes_of(&idx[..c]);
             if node.is_leaf() {
                 let (first, count) = (node.left_first as usize, node.count as usize);
                 let h = &mut *self.ohits;
@@ -406,7 +398,7 @@ impl Walk<'_> {
                 }
             } else {
                 let i0 = idx[0] as usize;
-                let dir = glam::Vec3::new(r.dx[i0], r.dy[i0], r.dz[i0]);
+                let dir = glam::Vec3::new(r.lane(Row::Dx, i0), r.lane(Row::Dy, i0), r.lane(Row::Dz, i0));
                 let (near, far) = near_first(nodes, node.left_first, dir);
                 stack[sp] = (far, c as u32);
                 stack[sp + 1] = (near, c as u32);

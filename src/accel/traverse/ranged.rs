@@ -31,7 +31,7 @@ use super::super::build::MAX_DEPTH;
 use super::super::bvh::Node;
 use super::super::tlas::AccelInstance;
 use super::frustum::Frustum;
-use super::lanes::{leaf_any, leaf_closest, near_first, slab_group, Hits, Soa};
+use super::lanes::{leaf_any, leaf_closest, near_first, slab_group, Hits, Row, Soa};
 use super::order::Order;
 use super::TraceHint;
 use crate::accel::{Accel, Hit, Ray, RayCost};
@@ -171,23 +171,23 @@ struct Tracer<'a> {
 }
 
 /// How a level of the walk tests boxes (both levels add the lanes' cull
-/// slack, `Soa::slack`, and test boxes from `Soa::tmin_box`).
+/// slack, `Row::Slack`, and test boxes from `Row::TminBox`).
 #[derive(Clone, Copy)]
-struct Cull<'a> {
+struct Cull {
     /// BLAS boxes: distance culling by the kz entry (`slab_depth`).
     depth: bool,
-    /// TLAS boxes: grown per lane (`Soa::grow`).
-    grow: Option<&'a [f32]>,
+    /// TLAS boxes: grown per lane (`Row::Grow`).
+    grow: bool,
     grow_max: f32,
 }
 
 /// The lanes a frustum's dynamic far limit is computed over: all that are
-/// alive in the packet.
+/// alive in the packet, with their cull slack (`Row::Slack` of `world`).
 #[derive(Clone, Copy)]
 struct FarSet<'a> {
     alive: &'a [u32],
     last: usize,
-    slack: &'a [f32],
+    world: &'a Soa,
 }
 
 /// The lanes of group `g` in `act` that enter `node`.
@@ -197,12 +197,10 @@ fn test<S: Simd>(s: S, r: &Soa, hits: &Hits, c: Cull, act: &[u32], node: &Node, 
     if a == 0 {
         return 0;
     }
-    let b = g * S::LANES;
-    let tcull = s.load(&hits.tcull[b..]) + s.load(&r.slack[b..]);
-    // Not `Option::map`: a closure would not inherit the target features.
-    #[allow(clippy::manual_map)]
-    let grow = if let Some(gr) = c.grow { Some(s.load(&gr[b..])) } else { None };
-    let (m, _) = slab_group(s, r, g, node, &r.tmin_box, tcull, grow, c.depth);
+    let grp = r.group(s, g);
+    let tcull = s.load(&hits.tcull[g * S::LANES..]) + grp.get(Row::Slack);
+    let grow = if c.grow { Some(grp.get(Row::Grow)) } else { None };
+    let (m, _) = slab_group(s, &grp, node, tcull, grow, c.depth);
     m.bits() & a
 }
 
@@ -228,7 +226,7 @@ fn first_active<S: Simd>(
     if fr.dirty {
         // Over every lane the frustum bounds (it is shared by the walks of
         // all instances, whose active lanes differ), with the cull slack.
-        fr.update_far(s, far_set.alive, 0, far_set.last, hits, far_set.slack);
+        fr.update_far(s, far_set.alive, 0, far_set.last, hits, far_set.world);
     }
     if fr.culls(node, c.grow_max) {
         return None;
@@ -263,14 +261,6 @@ fn last_active<S: Simd>(
     lg
 }
 
-fn count_nodes(hits: &mut Hits, act: &[u32], fg: usize, lg: usize, lanes: usize) {
-    if hits.track {
-        for (g, &bits) in act.iter().enumerate().take(lg + 1).skip(fg) {
-            hits.count_nodes(g, lanes, bits);
-        }
-    }
-}
-
 impl Tracer<'_> {
     /// Walks the TLAS with the world-space packet.
     #[inline(always)]
@@ -281,7 +271,7 @@ impl Tracer<'_> {
             return;
         }
         let world = self.world;
-        let cull = Cull { depth: false, grow: Some(&world.grow), grow_max: world.grow_max };
+        let cull = Cull { depth: false, grow: true, grow_max: world.grow_max };
         let mut stack = [(0u32, 0u16, 0u16); MAX_DEPTH + 1];
         stack[0] = (0, 0, last as u16);
         let mut sp = 1;
@@ -290,7 +280,7 @@ impl Tracer<'_> {
             let (ni, fg, lg) = stack[sp];
             let (fg, lg) = (fg as usize, lg as usize);
             let node = &nodes[ni as usize];
-            let far = FarSet { alive: self.alive, last, slack: &world.slack };
+            let far = FarSet { alive: self.alive, last, world };
             let Some((fg, m)) = first_active(s, world, self.hits, cull, self.alive, fw, far, node, fg, lg) else {
                 continue;
             };
@@ -307,7 +297,7 @@ impl Tracer<'_> {
                         lg2 = g;
                     }
                 }
-                count_nodes(self.hits, self.act, fg, lg2, S::LANES);
+                self.hits.count_nodes_in(self.act, fg, lg2, S::LANES);
                 let first = node.left_first as usize;
                 for &inst in &accel.tlas.instance_ids[first..first + node.count as usize] {
                     let identity = accel.instances[inst as usize].identity;
@@ -319,7 +309,7 @@ impl Tracer<'_> {
                 fw.dirty = !self.occlusion;
             } else {
                 let lg = last_active(s, world, self.hits, cull, self.alive, node, fg, lg);
-                count_nodes(self.hits, self.alive, fg, lg, S::LANES);
+                self.hits.count_nodes_in(self.alive, fg, lg, S::LANES);
                 let (near, far) = near_first(nodes, node.left_first, world.dir_sum);
                 stack[sp] = (far, fg as u16, lg as u16);
                 stack[sp + 1] = (near, fg as u16, lg as u16);
@@ -362,7 +352,7 @@ impl Tracer<'_> {
             self.object
         };
         let fr: &mut Frustum = if identity { fw } else { self.fo };
-        let cull = Cull { depth: true, grow: None, grow_max: 0.0 };
+        let cull = Cull { depth: true, grow: false, grow_max: 0.0 };
         let mut stack = [(0u32, 0u16, 0u16); MAX_DEPTH + 1];
         stack[0] = (0, g0 as u16, g1 as u16);
         let mut sp = 1;
@@ -371,11 +361,11 @@ impl Tracer<'_> {
             let (ni, fg, lg) = stack[sp];
             let (fg, lg) = (fg as usize, lg as usize);
             let node = &nodes[ni as usize];
-            let far = FarSet { alive: self.alive, last: world.groups() - 1, slack: &world.slack };
+            let far = FarSet { alive: self.alive, last: world.groups() - 1, world };
             let Some((fg, m)) = first_active(s, r, self.hits, cull, self.act, fr, far, node, fg, lg) else {
                 continue;
             };
-            count_nodes(self.hits, self.act, fg, lg, S::LANES);
+            self.hits.count_nodes_in(self.act, fg, lg, S::LANES);
             if node.is_leaf() {
                 let (first, count) = (node.left_first as usize, node.count as usize);
                 let mut changed = 0;
