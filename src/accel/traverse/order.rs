@@ -33,6 +33,9 @@ pub struct Order {
     tile: TileLayout,
     tile_in_use: bool,
     cluster_of: Vec<u8>,
+    /// Shadow clustering's representatives: an end point with its squared
+    /// tolerance, or a unit direction (kept, so a batch allocates nothing).
+    reps: Vec<(bool, Vec3, f32)>,
     keys: Vec<(u32, u32)>,
 }
 
@@ -119,9 +122,8 @@ impl Order {
     /// gathers more than one ray in eight. Distances and angles are
     /// compared squared (no square root per ray and representative).
     fn cluster(&mut self, rays: &[Ray]) -> bool {
-        // Representatives: an end point with its squared tolerance, or a
-        // unit direction.
-        let mut reps: Vec<(bool, Vec3, f32)> = Vec::with_capacity(MAX_CLUSTERS);
+        let reps = &mut self.reps;
+        reps.clear();
         self.cluster_of.clear();
         let mut counts = [0usize; MAX_CLUSTERS + 1];
         const COS2: f32 = 0.99999 * 0.99999;
