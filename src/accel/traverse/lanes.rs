@@ -113,8 +113,8 @@ pub struct Soa {
     /// Sum of the directions of the lanes filled (child ordering, frustum axis).
     pub dir_sum: Vec3,
     /// Exact mode: the triangle tests report doubtful answers, with each
-    /// lane's [`EdgeError`] ([`Row::EdgeRel`], [`Row::EdgeAbs`]). Set before
-    /// filling.
+    /// lane's [`EdgeError`] ([`Row::EdgeRel`], [`Row::EdgeAbs`]). Set by
+    /// the fills (their `EXACT`).
     pub exact: bool,
     /// Exact mode: each lane's world-space ray, and the space the lanes'
     /// rays are in, for settling a doubtful test in f64 on the spot as the
@@ -259,9 +259,10 @@ impl Soa {
     /// world space; sets `alive` (one word per group) to the lanes that can
     /// hit anything and `hits` to their initial state. Invalid rays, and rays
     /// whose padded tmax is NaN (tmax = -inf, which `single` never traverses),
-    /// are dead from the start.
+    /// are dead from the start. `EXACT`: for exact mode (the kernels'
+    /// `EXACT` must match).
     #[inline(always)]
-    pub fn fill_world<S: Simd>(
+    pub fn fill_world<S: Simd, const EXACT: bool>(
         &mut self,
         s: S,
         accel: &Accel,
@@ -273,6 +274,7 @@ impl Soa {
         let lanes = S::LANES;
         let tlas = accel.lone_instance.is_none();
         let n = order.map_or(rays.len(), <[u32]>::len);
+        self.exact = EXACT;
         self.resize(n, lanes);
         self.resize_world_rays();
         self.space = Space::default();
@@ -303,8 +305,8 @@ impl Soa {
                 let (grow, slack) = accel.cull_allowance(ray);
                 let grow = if tlas { grow } else { 0.0 };
                 self.grow_max = self.grow_max.max(grow);
-                let (rel, abs) = if self.exact { (EdgeError::WORLD.rel, EdgeError::WORLD.abs) } else { (0.0, 0.0) };
-                if self.exact {
+                let (rel, abs) = if EXACT { (EdgeError::WORLD.rel, EdgeError::WORLD.abs) } else { (0.0, 0.0) };
+                if EXACT {
                     self.world_rays[i] = *ray;
                 }
                 let given = [o.x, o.y, o.z, d.x, d.y, d.z, ray.tmin, ray.tmax, grow, slack, ray.tmin - slack, rel, abs];
@@ -328,15 +330,24 @@ impl Soa {
     /// Fills the lanes of groups `g0..=g1` set in `act` with the object-space
     /// rays of `inst`: exactly `RayPre::new(&inst.to_object(ray))` (glam's
     /// `transform_point3`/`transform_vector3` operation by operation) of the
-    /// world rays in `world`.
+    /// world rays in `world` (filled with the same `EXACT`).
     #[inline(always)]
-    pub fn fill_object<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, act: &[u32], g0: usize, g1: usize) {
-        self.exact = world.exact;
+    pub fn fill_object<S: Simd, const EXACT: bool>(
+        &mut self,
+        s: S,
+        world: &Soa,
+        inst: &AccelInstance,
+        act: &[u32],
+        g0: usize,
+        g1: usize,
+    ) {
+        debug_assert_eq!(world.exact, EXACT, "filled for the other mode");
+        self.exact = EXACT;
         if self.n != world.n || self.lanes != S::LANES || self.capacity() != world.capacity() {
             self.resize(world.n, S::LANES);
         }
         self.resize_world_rays();
-        if self.exact {
+        if EXACT {
             self.space = Space::of(inst);
         }
         let m = &inst.world_to_object;
@@ -360,7 +371,7 @@ impl Soa {
             let mut grp = self.group_mut(s, g);
             grp.set(Row::Slack, w.get(Row::Slack));
             grp.set(Row::TminBox, w.get(Row::TminBox));
-            if self.exact {
+            if EXACT {
                 self.set_exact(s, inst, g, [ox, oy, oz]);
                 let b = g * S::LANES;
                 self.world_rays[b..b + S::LANES].copy_from_slice(&world.world_rays[b..b + S::LANES]);
@@ -373,12 +384,19 @@ impl Soa {
     /// Fills lanes `0..lanes.len()` with the world lanes `lanes` of
     /// `world`, in the object space of `inst` (as `fill_object`), compacted.
     #[inline(always)]
-    pub fn fill_gathered<S: Simd>(&mut self, s: S, world: &Soa, inst: &AccelInstance, lanes: &[u32]) {
+    pub fn fill_gathered<S: Simd, const EXACT: bool>(
+        &mut self,
+        s: S,
+        world: &Soa,
+        inst: &AccelInstance,
+        lanes: &[u32],
+    ) {
         let n = lanes.len();
-        self.exact = world.exact;
+        debug_assert_eq!(world.exact, EXACT, "filled for the other mode");
+        self.exact = EXACT;
         self.resize(n, S::LANES);
         self.resize_world_rays();
-        if self.exact {
+        if EXACT {
             self.space = Space::of(inst);
         }
         let m = &inst.world_to_object;
@@ -404,7 +422,7 @@ impl Soa {
             let mut grp = self.group_mut(s, g);
             grp.set(Slack, slack);
             grp.set(TminBox, tmin_box);
-            if self.exact {
+            if EXACT {
                 self.set_exact(s, inst, g, [ox, oy, oz]);
                 for (k, &i) in lanes[b..b + cnt].iter().enumerate() {
                     self.world_rays[b + k] = world.world_rays[i as usize];
@@ -1106,8 +1124,9 @@ fn edges_f64(bits: u32, e: &[[f32; 16]; 6], u: &mut [f32; 16], v: &mut [f32; 16]
 /// Closest hits of the lanes of group `g` set in `active` against leaf
 /// triangles `first..first + count` of `blas` (instance `inst`). Updates
 /// `hits` (t, u, v, ids, tcull); returns the lanes whose hit changed.
+/// `EXACT`: with exact mode's checks (`r` filled for exact mode).
 #[inline(always)]
-pub fn leaf_closest<S: Simd>(
+pub fn leaf_closest<S: Simd, const EXACT: bool>(
     s: S,
     r: &Soa,
     g: usize,
@@ -1119,30 +1138,8 @@ pub fn leaf_closest<S: Simd>(
     count: usize,
     h: &mut Hits,
 ) -> u32 {
-    let changed = if r.exact {
-        leaf_closest_as::<S, true>(s, r, g, active, accel, blas, inst, first, count, h)
-    } else {
-        leaf_closest_as::<S, false>(s, r, g, active, accel, blas, inst, first, count, h)
-    };
+    debug_assert_eq!(r.exact, EXACT, "filled for the other mode");
     h.count_tris(g, S::LANES, active, count as u32);
-    changed
-}
-
-/// [`leaf_closest`] compiled with (`EXACT`) or without exact mode's checks.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn leaf_closest_as<S: Simd, const EXACT: bool>(
-    s: S,
-    r: &Soa,
-    g: usize,
-    active: u32,
-    accel: &Accel,
-    blas: &Blas,
-    inst: u32,
-    first: usize,
-    count: usize,
-    h: &mut Hits,
-) -> u32 {
     let b = g * S::LANES;
     let grp = r.group(s, g);
     let ray = GroupRay::load::<S, EXACT>(s, &grp);
@@ -1272,9 +1269,10 @@ fn leaf_closest_with<S: Simd, P: Pick<S>, const EXACT: bool>(
 }
 
 /// Occlusion of the lanes of group `g` set in `active` by leaf triangles
-/// `first..first + count` of `blas`: the lanes found occluded.
+/// `first..first + count` of `blas`: the lanes found occluded. `EXACT` as
+/// for [`leaf_closest`].
 #[inline(always)]
-pub fn leaf_any<S: Simd>(
+pub fn leaf_any<S: Simd, const EXACT: bool>(
     s: S,
     r: &Soa,
     g: usize,
@@ -1285,30 +1283,8 @@ pub fn leaf_any<S: Simd>(
     count: usize,
     h: &mut Hits,
 ) -> u32 {
-    let found = if r.exact {
-        leaf_any_as::<S, true>(s, r, g, active, accel, blas, first, count, h)
-    } else {
-        leaf_any_as::<S, false>(s, r, g, active, accel, blas, first, count, h)
-    };
+    debug_assert_eq!(r.exact, EXACT, "filled for the other mode");
     h.count_tris(g, S::LANES, active, count as u32);
-    for_bits(found, |k| h.occluded[g * S::LANES + k] = true);
-    found
-}
-
-/// [`leaf_any`] compiled with (`EXACT`) or without exact mode's checks.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn leaf_any_as<S: Simd, const EXACT: bool>(
-    s: S,
-    r: &Soa,
-    g: usize,
-    active: u32,
-    accel: &Accel,
-    blas: &Blas,
-    first: usize,
-    count: usize,
-    h: &mut Hits,
-) -> u32 {
     let b = g * S::LANES;
     let grp = r.group(s, g);
     let ray = GroupRay::load::<S, EXACT>(s, &grp);
@@ -1329,6 +1305,7 @@ fn leaf_any_as<S: Simd, const EXACT: bool>(
     if EXACT {
         for_bits(uncertain, |k| h.uncertain[b + k] = true);
     }
+    for_bits(found, |k| h.occluded[b + k] = true);
     found
 }
 
@@ -1451,7 +1428,7 @@ mod tests {
             }
             let mut object = Soa::default();
             let all = vec![u32::MAX; world.groups()];
-            object.fill_object(Soft8, &world, &inst, &all, 0, world.groups() - 1);
+            object.fill_object::<_, true>(Soft8, &world, &inst, &all, 0, world.groups() - 1);
             for (i, r) in rays.iter().enumerate() {
                 let e = EdgeError::object(&inst, r.origin);
                 assert_eq!(
@@ -1500,7 +1477,7 @@ mod tests {
         }
         assert_eq!((world.summary[0].robust, world.summary[1].robust != 0), (0, true));
         let mut object = Soa::default();
-        object.fill_object(s, &world, &inst, &[0xff, 0xff], 0, 1);
+        object.fill_object::<_, false>(s, &world, &inst, &[0xff, 0xff], 0, 1);
         let bits = |p: RayPre| {
             let v = [p.origin, p.dir, p.inv_dir].map(|v| v.to_array().map(f32::to_bits));
             (v, [p.tmin, p.tmax, p.sx, p.sy, p.sz].map(f32::to_bits), [p.kx, p.ky, p.kz], p.robust)

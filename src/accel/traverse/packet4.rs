@@ -58,8 +58,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some() && hint.count_work;
-        sc.world.exact = hint.exact;
-        dispatch(level(hint), Batch { accel, hint, rays, sc, occlusion: false });
+        run(hint, accel, rays, sc, false);
         let h = &sc.hits;
         let mut costs = costs;
         for (lane, &ri) in sc.padded.iter().enumerate() {
@@ -84,8 +83,7 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some() && hint.count_work;
-        sc.world.exact = hint.exact;
-        dispatch(level(hint), Batch { accel, hint, rays, sc, occlusion: true });
+        run(hint, accel, rays, sc, true);
         let h = &sc.hits;
         let mut costs = costs;
         for (lane, &ri) in sc.padded.iter().enumerate() {
@@ -100,7 +98,18 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
     })
 }
 
-struct Batch<'a> {
+/// Traces a batch. Exact mode is a separate compilation of the kernel
+/// (`EXACT`), so that the f32 path carries none of its checks.
+fn run(hint: &TraceHint, accel: &Accel, rays: &[Ray], sc: &mut Scratch, occlusion: bool) {
+    if hint.exact {
+        dispatch(level(hint), Batch::<true> { accel, hint, rays, sc, occlusion });
+    } else {
+        dispatch(level(hint), Batch::<false> { accel, hint, rays, sc, occlusion });
+    }
+}
+
+/// A batch; `EXACT`: with exact mode's checks.
+struct Batch<'a, const EXACT: bool> {
     accel: &'a Accel,
     hint: &'a TraceHint,
     rays: &'a [Ray],
@@ -108,7 +117,7 @@ struct Batch<'a> {
     occlusion: bool,
 }
 
-impl Kernel for Batch<'_> {
+impl<const EXACT: bool> Kernel for Batch<'_, EXACT> {
     type Output = ();
     #[inline(always)]
     fn run<S: Simd>(self, s: S) {
@@ -126,10 +135,10 @@ impl Kernel for Batch<'_> {
             sc.padded.extend_from_slice(&sc.order.order[a..b]);
             sc.padded.resize(sc.padded.len().next_multiple_of(l), u32::MAX);
         }
-        sc.world.fill_world(s, accel, rays, Some(&sc.padded), &mut sc.alive, &mut sc.hits);
+        sc.world.fill_world::<S, EXACT>(s, accel, rays, Some(&sc.padded), &mut sc.alive, &mut sc.hits);
         sc.one.clear();
         sc.one.resize(sc.alive.len(), 0);
-        let mut p = Packets {
+        let mut p = Packets::<EXACT> {
             accel,
             rays,
             lanes: &sc.padded,
@@ -166,7 +175,8 @@ const fn switch(lanes: usize) -> u32 {
     lanes as u32 / 4
 }
 
-struct Packets<'a> {
+/// The batch's packets; `EXACT` as for [`Batch`].
+struct Packets<'a, const EXACT: bool> {
     accel: &'a Accel,
     rays: &'a [Ray],
     /// The ray of each lane (u32::MAX: padding).
@@ -179,7 +189,7 @@ struct Packets<'a> {
     one: &'a mut Vec<u32>,
 }
 
-impl Packets<'_> {
+impl<const EXACT: bool> Packets<'_, EXACT> {
     /// Fills group `g` of the object-space packet for instance `inst` with
     /// lanes `act`; false (use the world packet) for an identity instance.
     #[inline(always)]
@@ -189,7 +199,7 @@ impl Packets<'_> {
             return false;
         }
         self.one[g] = act;
-        self.object.fill_object(s, self.world, ai, self.one, g, g);
+        self.object.fill_object::<S, EXACT>(s, self.world, ai, self.one, g, g);
         self.one[g] = 0;
         true
     }
@@ -235,13 +245,13 @@ impl Packets<'_> {
 }
 
 /// The TLAS level of group `g`'s walk: leaves are instances.
-struct TlasLevel<'p, 'a> {
-    p: &'p mut Packets<'a>,
+struct TlasLevel<'p, 'a, const EXACT: bool> {
+    p: &'p mut Packets<'a, EXACT>,
     g: usize,
     any: bool,
 }
 
-impl<S: Simd> PacketVisit<S> for TlasLevel<'_, '_> {
+impl<S: Simd, const EXACT: bool> PacketVisit<S> for TlasLevel<'_, '_, EXACT> {
     const ORDERED: bool = true;
 
     #[inline(always)]
@@ -296,15 +306,15 @@ impl<S: Simd> PacketVisit<S> for TlasLevel<'_, '_> {
 
 /// The BLAS level of group `g`'s walk through instance `inst`, with the
 /// object-space packet (`object`) or the world one.
-struct BlasLevel<'p, 'a> {
-    p: &'p mut Packets<'a>,
+struct BlasLevel<'p, 'a, const EXACT: bool> {
+    p: &'p mut Packets<'a, EXACT>,
     g: usize,
     inst: u32,
     object: bool,
     any: bool,
 }
 
-impl BlasLevel<'_, '_> {
+impl<const EXACT: bool> BlasLevel<'_, '_, EXACT> {
     #[inline(always)]
     fn rays(&self) -> &Soa {
         if self.object {
@@ -315,7 +325,7 @@ impl BlasLevel<'_, '_> {
     }
 }
 
-impl<S: Simd> PacketVisit<S> for BlasLevel<'_, '_> {
+impl<S: Simd, const EXACT: bool> PacketVisit<S> for BlasLevel<'_, '_, EXACT> {
     const ORDERED: bool = true;
 
     #[inline(always)]
@@ -345,11 +355,11 @@ impl<S: Simd> PacketVisit<S> for BlasLevel<'_, '_> {
         let (first, count) = (first as usize, count as usize);
         let r: &Soa = if self.object { self.p.object } else { self.p.world };
         if self.any {
-            let found = leaf_any(s, r, g, act, accel, blas, first, count, self.p.hits);
+            let found = leaf_any::<S, EXACT>(s, r, g, act, accel, blas, first, count, self.p.hits);
             self.p.alive[g] &= !found;
             self.p.alive[g] == 0
         } else {
-            leaf_closest(s, r, g, act, accel, blas, inst, first, count, self.p.hits);
+            leaf_closest::<S, EXACT>(s, r, g, act, accel, blas, inst, first, count, self.p.hits);
             false
         }
     }

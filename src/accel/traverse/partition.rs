@@ -57,8 +57,7 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
         SCRATCH.with(|sc| {
             let sc = &mut *sc.borrow_mut();
             sc.hits.track = c.is_some() && hint.count_work;
-            sc.world.exact = hint.exact;
-            dispatch(hint.level(), Batch { accel, rays: r, sc, occlusion: false });
+            run(hint, accel, r, sc, false);
             let h = &sc.hits;
             for (i, o) in o.iter_mut().enumerate() {
                 *o = if h.inst[i] != u32::MAX {
@@ -84,8 +83,7 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
         SCRATCH.with(|sc| {
             let sc = &mut *sc.borrow_mut();
             sc.hits.track = c.is_some() && hint.count_work;
-            sc.world.exact = hint.exact;
-            dispatch(hint.level(), Batch { accel, rays: r, sc, occlusion: true });
+            run(hint, accel, r, sc, true);
             o.copy_from_slice(&sc.hits.occluded[..r.len()]);
             if let Some(c) = c {
                 for (i, c) in c.iter_mut().enumerate() {
@@ -97,19 +95,30 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
     }
 }
 
-struct Batch<'a> {
+/// Traces a batch. Exact mode is a separate compilation of the kernel
+/// (`EXACT`), so that the f32 path carries none of its checks.
+fn run(hint: &TraceHint, accel: &Accel, rays: &[Ray], sc: &mut Scratch, occlusion: bool) {
+    if hint.exact {
+        dispatch(hint.level(), Batch::<true> { accel, rays, sc, occlusion });
+    } else {
+        dispatch(hint.level(), Batch::<false> { accel, rays, sc, occlusion });
+    }
+}
+
+/// A batch; `EXACT`: with exact mode's checks.
+struct Batch<'a, const EXACT: bool> {
     accel: &'a Accel,
     rays: &'a [Ray],
     sc: &'a mut Scratch,
     occlusion: bool,
 }
 
-impl Kernel for Batch<'_> {
+impl<const EXACT: bool> Kernel for Batch<'_, EXACT> {
     type Output = ();
     #[inline(always)]
     fn run<S: Simd>(self, s: S) {
         let Batch { accel, rays, sc, occlusion } = self;
-        sc.world.fill_world(s, accel, rays, None, &mut sc.alive, &mut sc.hits);
+        sc.world.fill_world::<S, EXACT>(s, accel, rays, None, &mut sc.alive, &mut sc.hits);
         sc.idx.clear();
         let l = S::LANES;
         for (g, &bits) in sc.alive.iter().enumerate() {
@@ -122,7 +131,7 @@ impl Kernel for Batch<'_> {
         if sc.idx.is_empty() {
             return;
         }
-        let mut t = Walk {
+        let mut t = Walk::<EXACT> {
             accel,
             occlusion,
             world: &sc.world,
@@ -142,7 +151,8 @@ impl Kernel for Batch<'_> {
     }
 }
 
-struct Walk<'a> {
+/// A batch's walk; `EXACT` as for [`Batch`].
+struct Walk<'a, const EXACT: bool> {
     accel: &'a Accel,
     occlusion: bool,
     world: &'a Soa,
@@ -208,7 +218,7 @@ fn partition<S: Simd>(
     out
 }
 
-impl Walk<'_> {
+impl<const EXACT: bool> Walk<'_, EXACT> {
     #[inline(always)]
     fn tlas<S: Simd>(&mut self, s: S, idx: &mut [u32]) {
         let accel = self.accel;
@@ -270,7 +280,7 @@ impl Walk<'_> {
             *self.live = live;
             return;
         }
-        self.object.fill_gathered(s, self.world, ai, lanes);
+        self.object.fill_gathered::<S, EXACT>(s, self.world, ai, lanes);
         let h = &mut *self.ohits;
         h.track = self.hits.track;
         h.resize(self.object.capacity());
@@ -349,7 +359,7 @@ impl Walk<'_> {
                         let mut found = intersect_doubting(&pre, a, b, cc, tmax, &mut doubt);
                         // Exact mode: the f64 verdict takes the hit whatever its f32 t says.
                         let mut force = false;
-                        if doubt && !h.uncertain[j] {
+                        if EXACT && doubt && !h.uncertain[j] {
                             let tri = [a, b, cc];
                             let doubted = Doubted {
                                 tri: &tri,
@@ -372,7 +382,7 @@ impl Walk<'_> {
                         }
                         if self.occlusion {
                             if let Some(t) = found {
-                                let doubt = r.exact.then_some(&mut h.uncertain[j]);
+                                let doubt = EXACT.then_some(&mut h.uncertain[j]);
                                 if alpha_passes_doubting(accel, blas, i, t.u, t.v, doubt) {
                                     h.occluded[j] = true;
                                     self.oalive[j / S::LANES] &= !(1 << (j % S::LANES));
@@ -385,7 +395,7 @@ impl Walk<'_> {
                             let key = ((inst as u64) << 32) | prim as u64;
                             let old = ((h.inst[j] as u64) << 32) | h.prim[j] as u64;
                             let beats = force || t.t < h.t[j] || (t.t == h.t[j] && key < old);
-                            let doubt = r.exact.then_some(&mut h.uncertain[j]);
+                            let doubt = EXACT.then_some(&mut h.uncertain[j]);
                             if beats && alpha_passes_doubting(accel, blas, i, t.u, t.v, doubt) {
                                 (h.t[j], h.u[j], h.v[j], h.inst[j], h.prim[j]) = (t.t, t.u, t.v, inst, prim);
                                 h.tcull[j] = pad_up(t.t);

@@ -59,12 +59,11 @@ pub fn closest_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [H
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some() && hint.count_work;
-        sc.world.exact = hint.exact;
         sc.order.build(rays, hint, hint.packet_rays());
         let mut costs = costs;
         for p in 0..sc.order.packets.len() {
             let (a, b) = sc.order.packets[p];
-            dispatch(hint.level(), Packet { accel, rays, range: (a, b), sc, occlusion: false });
+            trace(hint, accel, rays, (a, b), sc, false);
             let sc = &*sc;
             for (lane, &ri) in sc.order.order[a..b].iter().enumerate() {
                 let ri = ri as usize;
@@ -87,12 +86,11 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
     SCRATCH.with(|sc| {
         let sc = &mut *sc.borrow_mut();
         sc.hits.track = costs.is_some() && hint.count_work;
-        sc.world.exact = hint.exact;
         sc.order.build(rays, hint, hint.packet_rays());
         let mut costs = costs;
         for p in 0..sc.order.packets.len() {
             let (a, b) = sc.order.packets[p];
-            dispatch(hint.level(), Packet { accel, rays, range: (a, b), sc, occlusion: true });
+            trace(hint, accel, rays, (a, b), sc, true);
             let sc = &*sc;
             for (lane, &ri) in sc.order.order[a..b].iter().enumerate() {
                 let ri = ri as usize;
@@ -106,7 +104,19 @@ pub fn occluded_batch(accel: &Accel, hint: &TraceHint, rays: &[Ray], out: &mut [
     })
 }
 
-struct Packet<'a> {
+/// Traces the packet `range` of `sc.order.order`. Exact mode is a separate
+/// compilation of the kernel (`EXACT`), so that the f32 path carries none
+/// of its checks (as `single`'s).
+fn trace(hint: &TraceHint, accel: &Accel, rays: &[Ray], range: (usize, usize), sc: &mut Scratch, occlusion: bool) {
+    if hint.exact {
+        dispatch(hint.level(), Packet::<true> { accel, rays, range, sc, occlusion });
+    } else {
+        dispatch(hint.level(), Packet::<false> { accel, rays, range, sc, occlusion });
+    }
+}
+
+/// One packet; `EXACT`: with exact mode's checks.
+struct Packet<'a, const EXACT: bool> {
     accel: &'a Accel,
     rays: &'a [Ray],
     /// Range of `sc.order.order` this packet traces.
@@ -115,18 +125,18 @@ struct Packet<'a> {
     occlusion: bool,
 }
 
-impl Kernel for Packet<'_> {
+impl<const EXACT: bool> Kernel for Packet<'_, EXACT> {
     type Output = ();
     #[inline(always)]
     fn run<S: Simd>(self, s: S) {
         let Packet { accel, rays, range: (a, b), sc, occlusion } = self;
         let order = &sc.order.order[a..b];
-        sc.world.fill_world(s, accel, rays, Some(order), &mut sc.alive, &mut sc.hits);
+        sc.world.fill_world::<S, EXACT>(s, accel, rays, Some(order), &mut sc.alive, &mut sc.hits);
         let groups = sc.world.groups();
         if groups == 0 || sc.alive.iter().all(|&b| b == 0) {
             return;
         }
-        let mut t = Tracer {
+        let mut t = Tracer::<EXACT> {
             accel,
             world: &sc.world,
             object: &mut sc.object,
@@ -152,8 +162,8 @@ impl Kernel for Packet<'_> {
     }
 }
 
-/// One packet's traversal state.
-struct Tracer<'a> {
+/// One packet's traversal state; `EXACT` as for [`Packet`].
+struct Tracer<'a, const EXACT: bool> {
     accel: &'a Accel,
     world: &'a Soa,
     object: &'a mut Soa,
@@ -261,7 +271,7 @@ fn last_active<S: Simd>(
     lg
 }
 
-impl Tracer<'_> {
+impl<const EXACT: bool> Tracer<'_, EXACT> {
     /// Walks the TLAS with the world-space packet.
     #[inline(always)]
     fn tlas<S: Simd>(&mut self, s: S, fw: &mut Frustum, last: usize) {
@@ -340,7 +350,7 @@ impl Tracer<'_> {
             let key = transform_key(ai);
             if self.obj_key != Some(key) {
                 let last = world.groups() - 1;
-                self.object.fill_object(s, world, ai, self.alive, 0, last);
+                self.object.fill_object::<S, EXACT>(s, world, ai, self.alive, 0, last);
                 if ai.translation {
                     self.fo.translate_from(fw, ai.world_to_object.translation.into());
                 } else {
@@ -374,7 +384,7 @@ impl Tracer<'_> {
                 loop {
                     if bits != 0 {
                         if self.occlusion {
-                            let found = leaf_any(s, r, g, bits, accel, blas, first, count, self.hits);
+                            let found = leaf_any::<S, EXACT>(s, r, g, bits, accel, blas, first, count, self.hits);
                             if found != 0 {
                                 self.act[g] &= !found;
                                 self.alive[g] &= !found;
@@ -384,7 +394,8 @@ impl Tracer<'_> {
                                 }
                             }
                         } else {
-                            changed |= leaf_closest(s, r, g, bits, accel, blas, inst, first, count, self.hits);
+                            changed |=
+                                leaf_closest::<S, EXACT>(s, r, g, bits, accel, blas, inst, first, count, self.hits);
                         }
                     }
                     g += 1;
