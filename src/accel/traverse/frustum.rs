@@ -373,10 +373,10 @@ impl Frustum {
     }
 
     /// Lowers the far limit to the farthest point any lane of `act` (groups
-    /// `g0..=g1`) can still accept a hit at (its cull distance plus its cull
-    /// slack, `Row::Slack` of `world`).
+    /// `g0..=g1`) can still accept a hit at (its cull distance, which
+    /// includes its cull slack).
     #[inline(always)]
-    pub fn update_far<S: Simd>(&mut self, s: S, act: &[u32], g0: usize, g1: usize, hits: &Hits, world: &Soa) {
+    pub fn update_far<S: Simd>(&mut self, s: S, act: &[u32], g0: usize, g1: usize, hits: &Hits) {
         self.dirty = false;
         if self.method == Method::Off || !self.dynamic {
             return;
@@ -388,7 +388,7 @@ impl Frustum {
                 continue;
             }
             let b = g * S::LANES;
-            let tc = s.load(&hits.tcull[b..]) + world.group(s, g).get(Row::Slack);
+            let tc = s.load(&hits.tcull[b..]);
             let e = s.load(&self.l_origin[b..]) + tc * s.load(&self.adk[b..]);
             // NaN (never expected) is kept: the limit then stays static.
             l = l.max(S::F::select(s.mask(bits), e, s.splat(0.0)));

@@ -50,7 +50,7 @@ pub enum Row {
     /// inside the interval).
     TminBox,
     /// The TLAS box growth and the cull slack of both levels
-    /// (`Accel::cull_allowance`).
+    /// (`Accel::cull_allowance`; [`Hits::tcull`] includes the slack).
     Grow,
     Slack,
     /// The origin in the watertight test's (kx, ky, kz) order.
@@ -216,6 +216,20 @@ impl Soa {
         Group { s, rows: &self.rows[g * size..][..size], summary: &self.summary[g] }
     }
 
+    /// Groups `g0..g1`, bounds-checked once for the whole range.
+    #[inline(always)]
+    pub fn group_range<S: Simd>(
+        &self,
+        s: S,
+        g0: usize,
+        g1: usize,
+    ) -> impl DoubleEndedIterator<Item = Group<'_, S>> + ExactSizeIterator {
+        debug_assert_eq!(self.lanes, S::LANES, "filled for another width");
+        let size = Row::COUNT * S::LANES;
+        let rows = self.rows[g0 * size..g1 * size].chunks_exact(size);
+        rows.zip(&self.summary[g0..g1]).map(move |(rows, summary)| Group { s, rows, summary })
+    }
+
     #[inline(always)]
     fn group_mut<S: Simd>(&mut self, s: S, g: usize) -> GroupMut<'_, S> {
         debug_assert_eq!(self.lanes, S::LANES, "filled for another width");
@@ -301,8 +315,8 @@ impl Soa {
                 let (o, d) = (ray.origin, ray.dir);
                 sum += d;
                 hits.t[i] = ray.tmax;
-                hits.tcull[i] = pad_up(ray.tmax);
                 let (grow, slack) = accel.cull_allowance(ray);
+                hits.tcull[i] = pad_up(ray.tmax) + slack;
                 let grow = if tlas { grow } else { 0.0 };
                 self.grow_max = self.grow_max.max(grow);
                 let (rel, abs) = if EXACT { (EdgeError::WORLD.rel, EdgeError::WORLD.abs) } else { (0.0, 0.0) };
@@ -577,7 +591,9 @@ fn translate<S: Simd>(s: S, r: &mut Soa, world: &Soa, g: usize, o: [S::F; 3], ac
 #[derive(Default)]
 pub struct Hits {
     pub t: Vec<f32>,
-    /// `pad_up(t)` (closest hit) or `pad_up(tmax)` (occlusion).
+    /// The distance box tests cull by: `pad_up(t)` (closest hit) or
+    /// `pad_up(tmax)` (occlusion) plus the lane's cull slack (`Row::Slack`),
+    /// added once here rather than at every box test.
     pub tcull: Vec<f32>,
     pub u: Vec<f32>,
     pub v: Vec<f32>,
@@ -836,6 +852,8 @@ struct GroupRay<F> {
     sy: F,
     sz: F,
     tmin: F,
+    /// The cull slack (a new closest hit's cull distance, `Hits::tcull`).
+    slack: F,
     /// Exact mode: the lanes' `EdgeError` (rel, abs); zero without.
     edge: [F; 2],
 }
@@ -852,6 +870,7 @@ impl<F: Float> GroupRay<F> {
             sy: r.get(Row::Sy),
             sz: r.get(Row::Sz),
             tmin: r.get(Row::Tmin),
+            slack: r.get(Row::Slack),
             edge: if EXACT { [r.get(Row::EdgeRel), r.get(Row::EdgeAbs)] } else { [s.splat(0.0); 2] },
         }
     }
@@ -1261,7 +1280,7 @@ fn leaf_closest_with<S: Simd, P: Pick<S>, const EXACT: bool>(
         t.store(&mut h.t[b..]);
         u.store(&mut h.u[b..]);
         v.store(&mut h.v[b..]);
-        let tc = t + t.abs() * s.splat(SLAB_PAD);
+        let tc = t + t.abs() * s.splat(SLAB_PAD) + ray.slack;
         let old = s.load(&h.tcull[b..]);
         S::F::select(s.mask(changed), tc, old).store(&mut h.tcull[b..]);
     }

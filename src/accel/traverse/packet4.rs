@@ -207,8 +207,7 @@ impl<const EXACT: bool> Packets<'_, EXACT> {
     /// The current cull distances of group `g`'s lanes.
     #[inline(always)]
     fn tcull<S: Simd>(&self, s: S, g: usize) -> S::F {
-        let b = g * S::LANES;
-        s.load(&self.hits.tcull[b..]) + self.world.group(s, g).get(Row::Slack)
+        s.load(&self.hits.tcull[g * S::LANES..])
     }
 
     /// Lane `i`'s closest hit so far.
@@ -234,7 +233,7 @@ impl<const EXACT: bool> Packets<'_, EXACT> {
             self.alive[i / lanes] &= !(1 << (i % lanes));
         } else if hit.t != h.t[i] || hit.instance != h.inst[i] || hit.primitive != h.prim[i] {
             (h.t[i], h.inst[i], h.prim[i], h.u[i], h.v[i]) = (hit.t, hit.instance, hit.primitive, hit.u, hit.v);
-            h.tcull[i] = super::pad_up(hit.t);
+            h.tcull[i] = super::pad_up(hit.t) + self.world.lane(Row::Slack, i);
         }
         h.uncertain[i] = cost.uncertain;
         if h.track {

@@ -192,9 +192,8 @@ fn partition<S: Simd>(
         let n = l.min(cnt - i);
         let mut chunk = [idx[i]; MAX_LANES];
         chunk[..n].copy_from_slice(&idx[i..i + n]);
-        let [sl, gr] = r.gather(s, [Row::Slack, Row::Grow], &chunk);
-        let tcull = s.gather(&hits.tcull, &chunk) + sl;
-        let grow = if tlas { Some(gr) } else { None };
+        let tcull = s.gather(&hits.tcull, &chunk);
+        let grow = if tlas { Some(r.gather(s, [Row::Grow], &chunk)[0]) } else { None };
         let (m, _) = slab_gather(s, r, &chunk, node, tcull, grow, !tlas);
         let mut bits = m.bits();
         if let Some(alive) = alive {
@@ -398,7 +397,7 @@ impl<const EXACT: bool> Walk<'_, EXACT> {
                             let doubt = EXACT.then_some(&mut h.uncertain[j]);
                             if beats && alpha_passes_doubting(accel, blas, i, t.u, t.v, doubt) {
                                 (h.t[j], h.u[j], h.v[j], h.inst[j], h.prim[j]) = (t.t, t.u, t.v, inst, prim);
-                                h.tcull[j] = pad_up(t.t);
+                                h.tcull[j] = pad_up(t.t) + r.lane(Row::Slack, j);
                             }
                         }
                     }

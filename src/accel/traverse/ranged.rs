@@ -31,7 +31,7 @@ use super::super::build::MAX_DEPTH;
 use super::super::bvh::Node;
 use super::super::tlas::AccelInstance;
 use super::frustum::Frustum;
-use super::lanes::{leaf_any, leaf_closest, near_first, slab_group, Hits, Row, Soa};
+use super::lanes::{leaf_any, leaf_closest, near_first, slab_group, Group, Hits, Row, Soa};
 use super::order::Order;
 use super::TraceHint;
 use crate::accel::{Accel, Hit, Ray, RayCost};
@@ -180,8 +180,8 @@ struct Tracer<'a, const EXACT: bool> {
     remaining: u32,
 }
 
-/// How a level of the walk tests boxes (both levels add the lanes' cull
-/// slack, `Row::Slack`, and test boxes from `Row::TminBox`).
+/// How a level of the walk tests boxes (both levels cull by `Hits::tcull`,
+/// which includes the lanes' cull slack, and test boxes from `Row::TminBox`).
 #[derive(Clone, Copy)]
 struct Cull {
     /// BLAS boxes: distance culling by the kz entry (`slab_depth`).
@@ -192,26 +192,46 @@ struct Cull {
 }
 
 /// The lanes a frustum's dynamic far limit is computed over: all that are
-/// alive in the packet, with their cull slack (`Row::Slack` of `world`).
+/// alive in the packet.
 #[derive(Clone, Copy)]
 struct FarSet<'a> {
     alive: &'a [u32],
     last: usize,
-    world: &'a Soa,
 }
 
 /// The lanes of group `g` in `act` that enter `node`.
 #[inline(always)]
 fn test<S: Simd>(s: S, r: &Soa, hits: &Hits, c: Cull, act: &[u32], node: &Node, g: usize) -> u32 {
-    let a = act[g];
+    let b = g * S::LANES;
+    test_group(s, &r.group(s, g), &hits.tcull[b..b + S::LANES], act[g], c, node)
+}
+
+/// The lanes of `a` (of the group `grp`, with cull distances `tcull`) that
+/// enter `node`.
+#[inline(always)]
+fn test_group<S: Simd>(s: S, grp: &Group<S>, tcull: &[f32], a: u32, c: Cull, node: &Node) -> u32 {
     if a == 0 {
         return 0;
     }
-    let grp = r.group(s, g);
-    let tcull = s.load(&hits.tcull[g * S::LANES..]) + grp.get(Row::Slack);
     let grow = if c.grow { Some(grp.get(Row::Grow)) } else { None };
-    let (m, _) = slab_group(s, &grp, node, tcull, grow, c.depth);
+    let (m, _) = slab_group(s, grp, node, s.load(tcull), grow, c.depth);
     m.bits() & a
+}
+
+/// Groups `g0..g1` of `r` with their lanes in `act` and their cull
+/// distances, zipped: the range's bounds are checked once, not each group's.
+#[inline(always)]
+fn scan<'a, S: Simd>(
+    s: S,
+    r: &'a Soa,
+    hits: &'a Hits,
+    act: &'a [u32],
+    g0: usize,
+    g1: usize,
+) -> impl DoubleEndedIterator<Item = (usize, u32, Group<'a, S>, &'a [f32])> {
+    let tcull = hits.tcull[g0 * S::LANES..g1 * S::LANES].chunks_exact(S::LANES);
+    let groups = (g0..g1).zip(&act[g0..g1]).zip(r.group_range(s, g0, g1)).zip(tcull);
+    groups.map(|(((g, &a), grp), tcull)| (g, a, grp, tcull))
 }
 
 /// Steps 1-3 of the ranged node test: the first group in `fg..=lg` with a
@@ -235,40 +255,31 @@ fn first_active<S: Simd>(
     }
     if fr.dirty {
         // Over every lane the frustum bounds (it is shared by the walks of
-        // all instances, whose active lanes differ), with the cull slack.
-        fr.update_far(s, far_set.alive, 0, far_set.last, hits, far_set.world);
+        // all instances, whose active lanes differ).
+        fr.update_far(s, far_set.alive, 0, far_set.last, hits);
     }
     if fr.culls(node, c.grow_max) {
         return None;
     }
-    // An explicit loop: a closure would not inherit the target features.
-    let mut g = fg + 1;
-    while g <= lg {
-        let m = test(s, r, hits, c, act, node, g);
+    // A loop, not `find_map`: a closure would not inherit the target features.
+    for (g, a, grp, tcull) in scan(s, r, hits, act, fg + 1, lg + 1) {
+        let m = test_group(s, &grp, tcull, a, c, node);
         if m != 0 {
             return Some((g, m));
         }
-        g += 1;
     }
     None
 }
 
 /// The last group in `fg..=lg` with a lane entering `node` (fg is known to).
 #[inline(always)]
-fn last_active<S: Simd>(
-    s: S,
-    r: &Soa,
-    hits: &Hits,
-    c: Cull,
-    act: &[u32],
-    node: &Node,
-    fg: usize,
-    mut lg: usize,
-) -> usize {
-    while lg > fg && test(s, r, hits, c, act, node, lg) == 0 {
-        lg -= 1;
+fn last_active<S: Simd>(s: S, r: &Soa, hits: &Hits, c: Cull, act: &[u32], node: &Node, fg: usize, lg: usize) -> usize {
+    for (g, a, grp, tcull) in scan(s, r, hits, act, fg + 1, lg + 1).rev() {
+        if test_group(s, &grp, tcull, a, c, node) != 0 {
+            return g;
+        }
     }
-    lg
+    fg
 }
 
 impl<const EXACT: bool> Tracer<'_, EXACT> {
@@ -290,7 +301,7 @@ impl<const EXACT: bool> Tracer<'_, EXACT> {
             let (ni, fg, lg) = stack[sp];
             let (fg, lg) = (fg as usize, lg as usize);
             let node = &nodes[ni as usize];
-            let far = FarSet { alive: self.alive, last, world };
+            let far = FarSet { alive: self.alive, last };
             let Some((fg, m)) = first_active(s, world, self.hits, cull, self.alive, fw, far, node, fg, lg) else {
                 continue;
             };
@@ -300,8 +311,8 @@ impl<const EXACT: bool> Tracer<'_, EXACT> {
                 self.act.resize(self.alive.len(), 0);
                 self.act[fg] = m;
                 let mut lg2 = fg;
-                for g in fg + 1..=lg {
-                    let bits = test(s, world, self.hits, cull, self.alive, node, g);
+                for (g, a, grp, tcull) in scan(s, world, self.hits, self.alive, fg + 1, lg + 1) {
+                    let bits = test_group(s, &grp, tcull, a, cull, node);
                     self.act[g] = bits;
                     if bits != 0 {
                         lg2 = g;
@@ -371,7 +382,7 @@ impl<const EXACT: bool> Tracer<'_, EXACT> {
             let (ni, fg, lg) = stack[sp];
             let (fg, lg) = (fg as usize, lg as usize);
             let node = &nodes[ni as usize];
-            let far = FarSet { alive: self.alive, last: world.groups() - 1, world };
+            let far = FarSet { alive: self.alive, last: world.groups() - 1 };
             let Some((fg, m)) = first_active(s, r, self.hits, cull, self.act, fr, far, node, fg, lg) else {
                 continue;
             };
