@@ -64,14 +64,22 @@ impl Kind {
         }
     }
 
-    /// The renderer's kind whose hint the traversal gets: diffuse rays are
-    /// secondary rays (divergent, so `auto` treats them as such).
+    /// The renderer's kind whose settings and recorded rays these are:
+    /// diffuse rays are secondary rays.
     pub fn ray_kind(self) -> RayKind {
         match self {
             Kind::Primary => RayKind::Primary,
             Kind::Shadow => RayKind::Shadow,
             Kind::Reflection | Kind::Diffuse => RayKind::Reflection,
         }
+    }
+
+    /// The kind the traversal's hint names. Diffuse rays are none of the
+    /// renderer's kinds, so that `auto` learns their costs apart from
+    /// reflection rays' (`accel::traverse::auto`): the bench alternates
+    /// the two, and either would mislead the other for a while.
+    fn hint_kind(self) -> Option<RayKind> {
+        (self != Kind::Diffuse).then(|| self.ray_kind())
     }
 
     /// Occlusion queries (shadow rays) rather than closest hits.
@@ -139,7 +147,7 @@ impl Variant {
 
     fn hint(&self, kind: Kind, tile_width: u32) -> TraceHint {
         TraceHint {
-            kind: Some(kind.ray_kind()),
+            kind: kind.hint_kind(),
             tile_width,
             packet_size: self.packet_size,
             ray_order: self.ray_order,

@@ -2,6 +2,7 @@
 //! result (ties broken by (t, instance, primitive), see `Hit::key`); only
 //! speed differs. `single` is the reference the others are tested against.
 
+pub mod auto;
 pub mod frustum;
 pub mod lanes;
 pub mod mode;
@@ -213,52 +214,6 @@ impl TraceHint {
     }
 }
 
-/// The mode (and hint) `Mode::Auto` uses for a batch: the fastest measured
-/// for its kind of rays (see BENCHMARKS.md).
-///
-/// - primary and shadow rays (coherent: a common origin, or segments to a
-///   common light): `ranged`, with the hint's packet settings;
-/// - reflection/refraction rays: `ranged` when their directions lie in a
-///   narrow cone (a batch off a flat mirror is nearly as coherent as
-///   primary rays), else `single`: one ray at a time through the 8-wide
-///   BVH beats every packet mode on divergent rays (Sponza reflection and
-///   diffuse rays, BENCHMARKS.md), as Embree's single rays beat its
-///   packets there;
-/// - rays of unknown kind: a cheap coherence measure decides, a shared
-///   origin (compared bit by bit on up to 16 rays spread over the batch)
-///   or all-finite segment ends meaning coherent.
-pub fn auto_mode(hint: &TraceHint, rays: &[Ray]) -> (Mode, TraceHint) {
-    let coherent = match hint.kind {
-        Some(RayKind::Primary | RayKind::Shadow) => true,
-        Some(RayKind::Reflection) => narrow_cone(rays),
-        None => looks_coherent(rays),
-    };
-    (if coherent { Mode::Ranged } else { Mode::Single }, *hint)
-}
-
-/// Cosine of the half-angle of the direction cone within which `auto`
-/// traces reflection rays as one ranged packet (about 14 degrees; 0.9 and
-/// 0.97 were measured, see BENCHMARKS.md).
-const MIN_CONE_COS: f32 = 0.97;
-
-/// Every valid ray's direction lies within `MIN_CONE_COS` of the rays' mean
-/// direction (reflections off a flat or gently curved mirror).
-fn narrow_cone(rays: &[Ray]) -> bool {
-    let dirs = || rays.iter().filter(|r| r.is_valid()).map(|r| r.dir.normalize_or_zero());
-    let mean = dirs().sum::<Vec3>().normalize_or_zero();
-    mean != Vec3::ZERO && dirs().all(|d| d.dot(mean) >= MIN_CONE_COS)
-}
-
-/// A shared origin, or every ray a finite segment (shadow rays), judged
-/// from up to 16 rays spread over the batch.
-fn looks_coherent(rays: &[Ray]) -> bool {
-    let Some(first) = rays.first() else { return false };
-    let step = rays.len().div_ceil(16).max(1);
-    let o = first.origin.to_array().map(f32::to_bits);
-    let sample = || rays.iter().step_by(step);
-    sample().all(|r| r.origin.to_array().map(f32::to_bits) == o) || sample().all(|r| r.tmax.is_finite())
-}
-
 /// Closest hits for a batch of rays. Invalid rays (see `Ray::is_valid`) miss.
 /// `costs`, when given, receives each ray's work.
 pub fn trace_closest(accel: &Accel, mode: Mode, rays: &[Ray], hits: &mut [Hit], costs: Option<&mut [RayCost]>) {
@@ -289,8 +244,8 @@ pub fn trace_closest_hinted(
         Mode::Ranged => ranged::closest_batch(accel, hint, rays, hits, costs),
         Mode::Partition => partition::closest_batch(accel, hint, rays, hits, costs),
         Mode::Auto => {
-            let (mode, hint) = auto_mode(hint, rays);
-            trace_closest_hinted(accel, mode, &hint, rays, hits, costs)
+            let mut costs = costs;
+            auto::trace(hint, rays, |mode| trace_closest_hinted(accel, mode, hint, rays, hits, costs.as_deref_mut()))
         }
     }
 }
@@ -314,8 +269,10 @@ pub fn trace_occluded_hinted(
         Mode::Ranged => ranged::occluded_batch(accel, hint, rays, occluded, costs),
         Mode::Partition => partition::occluded_batch(accel, hint, rays, occluded, costs),
         Mode::Auto => {
-            let (mode, hint) = auto_mode(hint, rays);
-            trace_occluded_hinted(accel, mode, &hint, rays, occluded, costs)
+            let mut costs = costs;
+            auto::trace(hint, rays, |mode| {
+                trace_occluded_hinted(accel, mode, hint, rays, occluded, costs.as_deref_mut())
+            })
         }
     }
 }
@@ -374,47 +331,6 @@ fn masked<T: Copy>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn hint(kind: Option<RayKind>) -> TraceHint {
-        TraceHint { kind, ..TraceHint::default() }
-    }
-
-    /// Rays from a row of origins, directions fanned over `spread_deg`.
-    fn fan(spread_deg: f32, tmax: f32) -> Vec<Ray> {
-        (0..64)
-            .map(|i| {
-                let a = (i as f32 / 63.0 - 0.5) * spread_deg.to_radians();
-                Ray::new(Vec3::new(i as f32, 0.0, 0.0), Vec3::new(a.sin(), 0.0, a.cos()), 0.0, tmax)
-            })
-            .collect()
-    }
-
-    #[test]
-    fn auto_follows_the_documented_rule() {
-        let rays = fan(90.0, f32::INFINITY);
-        for kind in [RayKind::Primary, RayKind::Shadow] {
-            assert_eq!(auto_mode(&hint(Some(kind)), &rays).0, Mode::Ranged, "{kind:?}");
-        }
-        let secondary = hint(Some(RayKind::Reflection));
-        // 20 degrees wide: within 10 degrees of the mean (cos 0.985).
-        assert_eq!(auto_mode(&secondary, &fan(20.0, f32::INFINITY)).0, Mode::Ranged);
-        // 40 degrees wide: the outer rays are 20 degrees off (cos 0.94).
-        assert_eq!(auto_mode(&secondary, &fan(40.0, f32::INFINITY)).0, Mode::Single);
-        // Invalid rays do not count; no valid ray at all is not coherent.
-        let mut rays = fan(20.0, f32::INFINITY);
-        rays[3].dir = Vec3::new(-1.0, 0.0, 0.0);
-        rays[3].tmax = f32::NAN;
-        assert!(!rays[3].is_valid());
-        assert_eq!(auto_mode(&secondary, &rays).0, Mode::Ranged);
-        rays.iter_mut().for_each(|r| r.tmax = f32::NAN);
-        assert_eq!(auto_mode(&secondary, &rays).0, Mode::Single);
-        // Unknown kind: shared origin or finite segments are coherent.
-        assert_eq!(auto_mode(&hint(None), &fan(90.0, f32::INFINITY)).0, Mode::Single);
-        assert_eq!(auto_mode(&hint(None), &fan(90.0, 10.0)).0, Mode::Ranged);
-        let shared: Vec<Ray> =
-            fan(90.0, f32::INFINITY).into_iter().map(|r| Ray::new(Vec3::ONE, r.dir, 0.0, r.tmax)).collect();
-        assert_eq!(auto_mode(&hint(None), &shared).0, Mode::Ranged);
-    }
 
     /// Without `count_work` the packet modes leave the work counts 0 and
     /// report the same hits and exact-mode flags as with them.

@@ -43,7 +43,7 @@ pub enum Mode {
     /// Partition traversal for divergent rays: the active rays are
     /// compacted at every node.
     Partition,
-    /// The fastest for each kind of ray (see `accel::traverse::auto_mode`).
+    /// The fastest for each batch, measured as it runs (see `accel::traverse::auto`).
     Auto,
 }
 
