@@ -10,10 +10,10 @@
 //!   of `single` on one scene and 1.7x on another (a million-triangle
 //!   scene of curved mirrors), so `auto` keeps measuring: now and then it
 //!   traces a batch with both modes (the results are identical) and keeps
-//!   a running mean of their time ratio. Timing the two on the same batch
+//!   decaying sums of their times. Timing the two on the same batch
 //!   matters: batches of one class differ in cost by more than the modes
-//!   do. The pairs come less often the clearer the winner, about one
-//!   batch in `EXPLORE_EVERY` at most, so exploring costs about 1.5%.
+//!   do. The pairs come less often the clearer the winner, at most one
+//!   batch in `EXPLORE_EVERY`, so exploring costs under 1%.
 //!
 //! Coherence is the mean cosine between consecutive valid directions of
 //! the batch (sampled): reflections off neighbouring pixels of a smooth
@@ -56,7 +56,7 @@ const SPIKE_CLAMP: f64 = 4.0;
 
 /// What `auto` does with a batch.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Choice {
+enum Choice {
     /// Trace with this mode.
     Trace(Mode),
     /// Trace with both `single` and `ranged` (in this order when
@@ -110,16 +110,16 @@ impl Class {
     }
 }
 
-/// Per-thread time ratios, by exact mode, kind (secondary or unknown) and
-/// coherence class.
+/// Per-thread times of the candidates, by exact mode, kind (secondary or
+/// unknown) and coherence class.
 #[derive(Clone, Debug, Default)]
-pub struct Chooser {
+struct Chooser {
     classes: [Class; 4 * CLASSES],
 }
 
 impl Chooser {
     /// What to do with `rays` traced with `hint`.
-    pub fn choose(&mut self, hint: &TraceHint, rays: &[Ray]) -> Choice {
+    fn choose(&mut self, hint: &TraceHint, rays: &[Ray]) -> Choice {
         let secondary = match hint.kind {
             Some(RayKind::Primary | RayKind::Shadow) => return Choice::Trace(Mode::Ranged),
             Some(RayKind::Reflection) => true,
@@ -135,7 +135,7 @@ impl Chooser {
     }
 
     /// The times a `Choice::Pair` took.
-    pub fn record(&mut self, class: usize, single: f64, ranged: f64) {
+    fn record(&mut self, class: usize, single: f64, ranged: f64) {
         self.classes[class].record(single, ranged);
     }
 }
@@ -172,7 +172,7 @@ pub fn trace(hint: &TraceHint, rays: &[Ray], mut trace: impl FnMut(Mode)) {
 /// Mean cosine between consecutive directions, over up to
 /// `COHERENCE_PAIRS` pairs spread over the batch (pairs with an invalid
 /// ray are skipped; 0 when none is left).
-pub fn local_coherence(rays: &[Ray]) -> f32 {
+fn local_coherence(rays: &[Ray]) -> f32 {
     let pairs = rays.len().saturating_sub(1);
     let step = pairs.div_ceil(COHERENCE_PAIRS).max(1);
     let (mut sum, mut n) = (0.0f32, 0u32);
